@@ -1,0 +1,276 @@
+"""The differential-drive (2,0) wheeled mobile robot of the paper's Section 7.
+
+Closed forms of the reduced Euler–Lagrange model (Eq. 10) and of the
+generalized normal form (Eqs. 57–60). Every function below is a numba kernel
+on float64 arrays so that the python-control blocks and the compiled fast
+path run the same code. ``p`` is always the parameter vector
+``[r, m, L, d, I]`` (see :class:`WMRParameters`).
+
+Reduced dynamics, with v = r(ϖr + ϖl)/2, ω = r(ϖr − ϖl)/(2L) and the
+disturbance entering as τ − τd (Eq. 6 has ``+ B τd`` on the left)::
+
+    m v̇ = −m d ω² + (τr + τl − τdr − τdl) / r
+    I ω̇ =  m d v ω + L (τr − τl − τdr + τdl) / r
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Mapping
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "WMRParameters",
+    "PARAMETER_NAMES",
+    "plant_rhs",
+    "wheel_to_body",
+    "body_to_wheel",
+    "normal_form",
+    "normal_form_inverse",
+    "nf_terms",
+    "nf_rhs",
+    "linearizing_torque",
+]
+
+PARAMETER_NAMES = ("r", "m", "L", "d", "I")
+_DESCRIPTIONS = {
+    "r": "wheel radius [m]",
+    "m": "total mass [kg]",
+    "L": "half the wheel track [m]",
+    "d": "offset of the centre of mass from the axle [m]",
+    "I": "moment of inertia about the axle mid-point [kg m^2]",
+}
+
+
+@dataclass(frozen=True)
+class WMRParameters:
+    """Physical parameters of the WMR, validated on construction.
+
+    Defaults are the paper's nominal values (Section 8): r = 0.05 m,
+    m = 4 kg, 2L = 0.27 m, d = 0.05 m, I = 2.5 kg m².
+
+    Raises
+    ------
+    ValueError
+        If any value is not a finite positive number; the message names it.
+    """
+
+    r: float = 0.05
+    m: float = 4.0
+    L: float = 0.135
+    d: float = 0.05
+    I: float = 2.5  # noqa: E741 (the paper's name)
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            try:
+                ok = math.isfinite(float(value)) and float(value) > 0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(
+                    f"WMR parameter {f.name} ({_DESCRIPTIONS[f.name]}) must be a "
+                    f"finite positive number, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+
+    @property
+    def array(self) -> np.ndarray:
+        """The kernel parameter vector ``[r, m, L, d, I]``."""
+        return np.array([self.r, self.m, self.L, self.d, self.I])
+
+    @property
+    def P3(self) -> float:
+        """L / (r I), the heading gain of the decoupling matrix."""
+        return self.L / (self.r * self.I)
+
+    @property
+    def P4(self) -> float:
+        """1 / (r m), the forward gain of the decoupling matrix."""
+        return 1.0 / (self.r * self.m)
+
+    @property
+    def P5(self) -> float:
+        """m d / I, the Coriolis coupling."""
+        return self.m * self.d / self.I
+
+    def scaled(self, factor: float | Mapping[str, float]) -> "WMRParameters":
+        """Perturbed parameters: every value times ``factor``.
+
+        Parameters
+        ----------
+        factor : float or mapping
+            One factor for all parameters (``1.2`` for +20 %), or a mapping
+            from parameter name to its own factor (missing names keep 1).
+        """
+        if isinstance(factor, Mapping):
+            unknown = set(factor) - set(PARAMETER_NAMES)
+            if unknown:
+                raise ValueError(f"unknown WMR parameter(s): {sorted(unknown)}")
+            factors = {n: factor.get(n, 1.0) for n in PARAMETER_NAMES}
+        else:
+            factors = dict.fromkeys(PARAMETER_NAMES, factor)
+        return WMRParameters(**{n: getattr(self, n) * factors[n] for n in PARAMETER_NAMES})
+
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> "WMRParameters":
+        """Draw true parameters uniformly within ±``uncertainty`` of these.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        uncertainty : float
+            Relative half-width, 0 <= uncertainty < 1 (0.2 for the paper's ±20 %).
+        """
+        if not 0 <= uncertainty < 1:
+            raise ValueError(f"uncertainty must be in [0, 1), got {uncertainty!r}")
+        draws = rng.uniform(1 - uncertainty, 1 + uncertainty, len(PARAMETER_NAMES))
+        return self.scaled(dict(zip(PARAMETER_NAMES, draws)))
+
+    def to_params(self, prefix: str) -> dict[str, float]:
+        """A python-control ``params`` dict, names carrying a block prefix."""
+        return {f"{prefix}{k}": v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float], prefix: str,
+                    default: "WMRParameters | None" = None) -> "WMRParameters":
+        """Inverse of :meth:`to_params`; names not in ``params`` keep ``default``."""
+        base = asdict(default or cls())
+        return cls(**{k: params.get(f"{prefix}{k}", v) for k, v in base.items()})
+
+
+def params_array(params: Mapping[str, float], prefix: str, default: np.ndarray) -> np.ndarray:
+    """Kernel parameter vector from a python-control ``params`` dict (hot path)."""
+    if not params:
+        return default
+    return np.array([params.get(prefix + n, default[i]) for i, n in enumerate(PARAMETER_NAMES)])
+
+
+@njit(cache=True)
+def wheel_to_body(wr, wl, p):
+    """Wheel speeds (ϖr, ϖl) to forward and angular speed (v, ω)."""
+    r, L = p[0], p[2]
+    return 0.5 * r * (wr + wl), 0.5 * r * (wr - wl) / L
+
+
+@njit(cache=True)
+def body_to_wheel(v, w, p):
+    """Forward and angular speed (v, ω) to wheel speeds (ϖr, ϖl)."""
+    r, L = p[0], p[2]
+    return (v + L * w) / r, (v - L * w) / r
+
+
+@njit(cache=True)
+def plant_rhs(x, tau, taud, p):
+    """Reduced Euler–Lagrange dynamics ẋ = f(x, τ − τd) (Eq. 10, closed form).
+
+    Parameters
+    ----------
+    x : array (5,)
+        ``[x, y, theta, omega_r, omega_l]``.
+    tau, taud : array (2,)
+        Control and disturbance torques ``[right, left]``.
+    p : array (5,)
+        True physical parameters ``[r, m, L, d, I]``.
+    """
+    r, m, L, d, inertia = p[0], p[1], p[2], p[3], p[4]
+    th = x[2]
+    v, w = wheel_to_body(x[3], x[4], p)
+    tr = tau[0] - taud[0]
+    tl = tau[1] - taud[1]
+    vdot = -d * w * w + (tr + tl) / (r * m)
+    wdot = m * d * v * w / inertia + L * (tr - tl) / (r * inertia)
+    out = np.empty(5)
+    out[0] = v * math.cos(th)
+    out[1] = v * math.sin(th)
+    out[2] = w
+    out[3] = (vdot + L * wdot) / r
+    out[4] = (vdot - L * wdot) / r
+    return out
+
+
+@njit(cache=True)
+def normal_form(x, p):
+    """The diffeomorphism T: plant state to ``[eta, xi11, xi12, xi21, xi22]``."""
+    th = x[2]
+    c, s = math.cos(th), math.sin(th)
+    v, w = wheel_to_body(x[3], x[4], p)
+    eta = x[0] * s - x[1] * c
+    z = np.empty(5)
+    z[0] = eta
+    z[1] = th
+    z[2] = w
+    z[3] = x[0] * c + x[1] * s
+    z[4] = v - w * eta
+    return z
+
+
+@njit(cache=True)
+def normal_form_inverse(z, p):
+    """T⁻¹: ``[eta, xi11, xi12, xi21, xi22]`` back to the plant state."""
+    eta, th, w, xi21, xi22 = z[0], z[1], z[2], z[3], z[4]
+    c, s = math.cos(th), math.sin(th)
+    x = np.empty(5)
+    x[0] = xi21 * c + eta * s
+    x[1] = xi21 * s - eta * c
+    x[2] = th
+    x[3], x[4] = body_to_wheel(xi22 + w * eta, w, p)
+    return x
+
+
+@njit(cache=True)
+def nf_terms(z, p):
+    """Closed-form ᾱ, Γ̄, β̄ of Eq. 60 at normal-form state ``z``.
+
+    ξ̇i,2 = ᾱi + Γ̄i + β̄i (τ − τd). ᾱ does not depend on the parameters;
+    Γ̄ and β̄ do (pass nominal ``p`` for Γ̄0, β̄0).
+    """
+    r, m, L, d, inertia = p[0], p[1], p[2], p[3], p[4]
+    eta, w, xi21, xi22 = z[0], z[2], z[3], z[4]
+    p3 = L / (r * inertia)
+    p4 = 1.0 / (r * m)
+    p5 = m * d / inertia
+    v = w * eta + xi22
+    alpha = np.array([0.0, -w * w * xi21])
+    gamma = np.array([p5 * w * v, -d * w * w - p5 * w * eta * v])
+    beta = np.empty((2, 2))
+    beta[0, 0] = p3
+    beta[0, 1] = -p3
+    beta[1, 0] = p4 - p3 * eta
+    beta[1, 1] = p4 + p3 * eta
+    return alpha, gamma, beta
+
+
+@njit(cache=True)
+def nf_rhs(z, tau, taud, p):
+    """Normal-form dynamics (Eq. 60): η̇ = ξ1,2 ξ2,1, ξ̇i,1 = ξi,2, ξ̇i,2 = ᾱ + Γ̄ + β̄(τ − τd)."""
+    alpha, gamma, beta = nf_terms(z, p)
+    acc = alpha + gamma + beta @ (tau - taud)
+    out = np.empty(5)
+    out[0] = z[2] * z[3]
+    out[1] = z[2]
+    out[2] = acc[0]
+    out[3] = z[4]
+    out[4] = acc[1]
+    return out
+
+
+@njit(cache=True)
+def linearizing_torque(u, z, p0):
+    """Feedback-linearizing law τ = β̄0⁻¹ (u − ᾱ − Γ̄0) (Eq. 20), nominal ``p0``.
+
+    Raises ``ValueError`` where β̄0 is singular (never for positive
+    parameters: det β̄0 = 2 P3 P4).
+    """
+    alpha, gamma, beta = nf_terms(z, p0)
+    det = beta[0, 0] * beta[1, 1] - beta[0, 1] * beta[1, 0]
+    if not abs(det) > 1e-12:
+        raise ValueError("decoupling matrix beta_0 is singular: feedback linearization undefined")
+    b0 = u[0] - alpha[0] - gamma[0]
+    b1 = u[1] - alpha[1] - gamma[1]
+    tau = np.empty(2)
+    tau[0] = (beta[1, 1] * b0 - beta[0, 1] * b1) / det
+    tau[1] = (-beta[1, 0] * b0 + beta[0, 0] * b1) / det
+    return tau
