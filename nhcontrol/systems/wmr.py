@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Mapping
 
 import numpy as np
-from numba import njit
+from ..kernel import kernel
 
 __all__ = [
     "WMRParameters",
@@ -148,21 +148,21 @@ def params_array(params: Mapping[str, float], prefix: str, default: np.ndarray) 
     return np.array([params.get(prefix + n, default[i]) for i, n in enumerate(PARAMETER_NAMES)])
 
 
-@njit(cache=True)
+@kernel
 def wheel_to_body(wr, wl, p):
     """Wheel speeds (ϖr, ϖl) to forward and angular speed (v, ω)."""
     r, L = p[0], p[2]
     return 0.5 * r * (wr + wl), 0.5 * r * (wr - wl) / L
 
 
-@njit(cache=True)
+@kernel
 def body_to_wheel(v, w, p):
     """Forward and angular speed (v, ω) to wheel speeds (ϖr, ϖl)."""
     r, L = p[0], p[2]
     return (v + L * w) / r, (v - L * w) / r
 
 
-@njit(cache=True)
+@kernel
 def plant_rhs(x, tau, taud, p):
     """Reduced Euler–Lagrange dynamics ẋ = f(x, τ − τd) (Eq. 10, closed form).
 
@@ -191,7 +191,7 @@ def plant_rhs(x, tau, taud, p):
     return out
 
 
-@njit(cache=True)
+@kernel
 def normal_form(x, p):
     """The diffeomorphism T: plant state to ``[eta, xi11, xi12, xi21, xi22]``."""
     th = x[2]
@@ -207,7 +207,7 @@ def normal_form(x, p):
     return z
 
 
-@njit(cache=True)
+@kernel
 def normal_form_inverse(z, p):
     """T⁻¹: ``[eta, xi11, xi12, xi21, xi22]`` back to the plant state."""
     eta, th, w, xi21, xi22 = z[0], z[1], z[2], z[3], z[4]
@@ -220,7 +220,7 @@ def normal_form_inverse(z, p):
     return x
 
 
-@njit(cache=True)
+@kernel
 def nf_terms(z, p):
     """Closed-form ᾱ, Γ̄, β̄ of Eq. 60 at normal-form state ``z``.
 
@@ -243,7 +243,7 @@ def nf_terms(z, p):
     return alpha, gamma, beta
 
 
-@njit(cache=True)
+@kernel
 def nf_rhs(z, tau, taud, p):
     """Normal-form dynamics (Eq. 60): η̇ = ξ1,2 ξ2,1, ξ̇i,1 = ξi,2, ξ̇i,2 = ᾱ + Γ̄ + β̄(τ − τd)."""
     alpha, gamma, beta = nf_terms(z, p)
@@ -257,7 +257,7 @@ def nf_rhs(z, tau, taud, p):
     return out
 
 
-@njit(cache=True)
+@kernel
 def linearizing_torque(u, z, p0):
     """Feedback-linearizing law τ = β̄0⁻¹ (u − ᾱ − Γ̄0) (Eq. 20), nominal ``p0``.
 
@@ -266,7 +266,7 @@ def linearizing_torque(u, z, p0):
     """
     alpha, gamma, beta = nf_terms(z, p0)
     det = beta[0, 0] * beta[1, 1] - beta[0, 1] * beta[1, 0]
-    if not abs(det) > 1e-12:
+    if abs(det) <= 1e-12:  # (NaN inputs pass through as NaN)
         raise ValueError("decoupling matrix beta_0 is singular: feedback linearization undefined")
     b0 = u[0] - alpha[0] - gamma[0]
     b1 = u[1] - alpha[1] - gamma[1]

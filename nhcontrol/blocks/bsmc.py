@@ -1,0 +1,317 @@
+"""Backstepping sliding-mode control (BSMC) for tracking and posture stabilization.
+
+The paper's Sections 4, 5, 7.2 and 7.3 on the WMR normal form, with the
+feedback-linearizing layer of Eq. 20 on nominal parameters. Errors
+e1,1 = wrap(θ − θr), e1,2 = ω − ωr, e2,1 = ξ2,1 − ξ2,1r, e2,2 = ξ2,2 − ξ2,2r,
+ηe = η − ηr. Posture stabilization is the zero reference.
+
+Heading loop Σ1 (Eqs. 32–33, 62a)::
+
+    s1 = e1,2 + k1 e1,1
+    u1 = ω̇r − k1 e1,2 − e1,1 − γ1 sat(s1/μ1)      (u1,eq = ω̇r − k1 s1 + k1² e1,1 − e1,1)
+
+Position loop Σ2 through the internal state (Eqs. 34–39, 62b–c)::
+
+    D  = ωr − k1 e1,1                 the heading rate on s1 = 0
+    G  = D / (D² + δ²)                damped inverse of D (G = 1/D for δ = 0)
+    φ2 = −k3 ηe G,   z = e2,1 − φ2
+    φ3 = φ̇2 − ηe ω − k4 z,   s2 = e2,2 − φ3
+    u2 = ξ̇2,2r + φ̇3 − z − γ2 sat(s2/μ2)
+
+With V5 = ½e1,1²… + ½ηe² + ½z² + ½s2² this gives, on the nominal model,
+V̇ = −k3 ηe² D G·… − k4 z² − γ2 s2 sat(s2/μ2) plus the ISS coupling from Σ1.
+
+Reading of the printed Eq. 32: we use Khalil's form u = u_eq − γ sat(s/μ),
+with γ ≥ σ/(1 − a) + γ0; the factor (1 − a) is the worst-case shrink of
+the switching gain under the input uncertainty |Δu| ≤ a|u|, and enters the C2
+check, not the law.
+
+Derivatives kept: φ̇2 and φ̇3 are the *exact* time derivatives along the
+nominal feedback-linearized model (ω̇ = u1, ξ̇2,2 = u2, ξ̇2,1 = ξ2,2,
+η̇ = ω ξ2,1) and the reference's own derivatives, which is why the
+reference carries ω̈r. Nothing is dropped (the paper's Eq. 66 drops part of
+φ̈2); what the nominal model does not know (parameter error, τd) is left to
+the sliding terms. ``tests/test_bsmc.py`` checks φ̇2 and φ̇3 against central
+differences along the nominal closed loop.
+
+The damped inverse G is the remedy for condition C1 (Eq. 65): where
+ωr → 0 (a lemniscate's inflection points, or the end of a posture
+manoeuvre, where D = −k1 θ → 0) the paper's 1/D is singular; G keeps φ2
+bounded by k3|ηe|/(2δ) and leaves the paper's law unchanged where |D| ≫ δ.
+δ = 0 is the paper's law exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import control as ct
+import numpy as np
+
+from ..systems.wmr import WMRParameters, linearizing_torque, params_array
+from .references import REF_SIGNALS
+from ..kernel import kernel
+
+__all__ = ["BSMCGains", "bsmc_controller", "bsmc_law", "bsmc_terms", "ESTIMATE_SIGNALS",
+           "TERM_NAMES", "wrap_angle", "check_c1", "c2_margin"]
+
+#: What every controller reads from the estimator.
+ESTIMATE_SIGNALS = ("x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat")
+#: Intermediate quantities returned by :func:`bsmc_terms`, in order.
+TERM_NAMES = ("s1", "z", "s2", "D", "phi2", "dphi2", "phi3", "dphi3", "u1", "u2", "c1_margin")
+
+
+@dataclass(frozen=True)
+class BSMCGains:
+    """BSMC design parameters (defaults: the paper's tracking set, Section 8).
+
+    Parameters
+    ----------
+    k1, k3, k4 : float
+        Backstepping gains, > 0.
+    a1, a2 : float
+        Bounds on the relative input uncertainty, 0 <= a < 1.
+    gamma1, gamma2 : float
+        Switching gains, > 0.
+    mu1, mu2 : float
+        Boundary-layer widths of sat(s/μ), > 0.
+    delta : float
+        Damping of the inverse of D (>= 0; 0 is the paper's 1/D).
+    tau_max : float
+        Per-wheel torque bound in N·m (``inf``: no saturation). A bounded
+        control is Khalil's remedy for the peaking of a high-gain observer.
+    """
+
+    k1: float = 3.5
+    k3: float = 4.0
+    k4: float = 20.0
+    a1: float = 0.2
+    a2: float = 0.2
+    gamma1: float = 10.0
+    gamma2: float = 100.0
+    mu1: float = 0.1
+    mu2: float = 0.1
+    delta: float = 0.0
+    tau_max: float = math.inf
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"BSMC gain {f.name} must be a number, got {v!r}") from None
+            object.__setattr__(self, f.name, v)
+            if math.isnan(v):
+                raise ValueError(f"BSMC gain {f.name} is NaN")
+        for name in ("k1", "k3", "k4", "gamma1", "gamma2", "mu1", "mu2", "tau_max"):
+            if not getattr(self, name) > 0 or (name != "tau_max" and math.isinf(getattr(self, name))):
+                raise ValueError(f"BSMC gain {name} must be finite and > 0, got {getattr(self, name)!r}")
+        for name in ("a1", "a2"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ValueError(f"BSMC gain {name} must satisfy 0 <= {name} < 1, "
+                                 f"got {getattr(self, name)!r}")
+        if not (0 <= self.delta < math.inf):
+            raise ValueError(f"BSMC gain delta must be finite and >= 0, got {self.delta!r}")
+
+    @property
+    def array(self) -> np.ndarray:
+        """Kernel gain vector, in field order."""
+        return np.array([getattr(self, f.name) for f in fields(self)])
+
+    def to_params(self, prefix: str = "bsmc_") -> dict[str, float]:
+        return {f"{prefix}{k}": v for k, v in asdict(self).items()}
+
+    @classmethod
+    def posture(cls, **overrides) -> "BSMCGains":
+        """The paper's posture-stabilization gains (Section 8), with a small
+        damping δ as the end-of-manoeuvre guard (see module docstring)."""
+        base = dict(k1=2.5, k3=8.0, k4=7.0, a1=0.7, a2=0.7, gamma1=12.0, gamma2=150.0,
+                    mu1=0.1, mu2=0.1, delta=1e-3)
+        base.update(overrides)
+        return cls(**base)
+
+
+GAIN_NAMES = tuple(f.name for f in fields(BSMCGains))
+
+
+@kernel
+def wrap_angle(a):
+    """Wrap an angle to [−π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@kernel
+def sat(s):
+    return min(1.0, max(-1.0, s))
+
+
+@kernel
+def estimate_to_normal(est):
+    """``[x, y, θ, v, ω]`` to the normal-form state ``[η, ξ11, ξ12, ξ21, ξ22]``."""
+    x, y, th, v, w = est[0], est[1], est[2], est[3], est[4]
+    c, s = math.cos(th), math.sin(th)
+    eta = x * s - y * c
+    return np.array([eta, th, w, x * c + y * s, v - w * eta])
+
+
+@kernel
+def bsmc_terms(est, ref, g):
+    """The BSMC's auxiliary inputs and intermediate signals (see module docstring).
+
+    Parameters
+    ----------
+    est : array (5,)
+        Estimate ``[x, y, θ, v, ω]``.
+    ref : array (11,)
+        Reference vector (order of ``REF_SIGNALS``).
+    g : array
+        ``BSMCGains.array``.
+
+    Returns
+    -------
+    array (11,)
+        Values in the order of :data:`TERM_NAMES`.
+    """
+    k1, k3, k4, g1, g2, mu1, mu2, delta = g[0], g[1], g[2], g[5], g[6], g[7], g[8], g[9]
+    zs = estimate_to_normal(est)
+    eta, w, xi21, xi22 = zs[0], zs[2], zs[3], zs[4]
+    wr, eta_r, xi21r, xi22r = ref[4], ref[5], ref[6], ref[7]
+    dwr, ddwr, dxi22r = ref[8], ref[9], ref[10]
+
+    # Σ1: heading
+    e11 = wrap_angle(zs[1] - ref[2])
+    e12 = w - wr
+    s1 = e12 + k1 * e11
+    u1 = dwr - k1 * e12 - e11 - g1 * sat(s1 / mu1)
+
+    # Σ2: position through η; time derivatives along the nominal model (ω̇ = u1)
+    ee = eta - eta_r
+    dee = w * xi21 - wr * xi21r
+    ddee = u1 * xi21 + w * xi22 - dwr * xi21r - wr * xi22r
+    D = wr - k1 * e11
+    dD = dwr - k1 * e12
+    ddD = ddwr - k1 * (u1 - dwr)
+    den = D * D + delta * delta
+    if den > 0.0:
+        G = D / den
+        dG_dD = (delta * delta - D * D) / (den * den)
+        d2G_dD2 = 2.0 * D * (D * D - 3.0 * delta * delta) / (den * den * den)
+    else:
+        # D = δ = 0: the paper's 1/D has no value (C1 violated, reported by
+        # c1_margin). Return a finite law: python-control probes static
+        # blocks with zero inputs, and one NaN would poison the whole loop.
+        G = dG_dD = d2G_dD2 = 0.0
+    dG = dG_dD * dD
+    ddG = d2G_dD2 * dD * dD + dG_dD * ddD
+
+    phi2 = -k3 * ee * G
+    dphi2 = -k3 * (dee * G + ee * dG)
+    ddphi2 = -k3 * (ddee * G + 2.0 * dee * dG + ee * ddG)
+    e21 = xi21 - xi21r
+    e22 = xi22 - xi22r
+    z = e21 - phi2
+    dz = e22 - dphi2
+    phi3 = dphi2 - ee * w - k4 * z
+    dphi3 = ddphi2 - dee * w - ee * u1 - k4 * dz
+    s2 = e22 - phi3
+    u2 = dxi22r + dphi3 - z - g2 * sat(s2 / mu2)
+
+    out = np.empty(11)
+    out[0], out[1], out[2], out[3] = s1, z, s2, D
+    out[4], out[5], out[6], out[7] = phi2, dphi2, phi3, dphi3
+    out[8], out[9] = u1, u2
+    out[10] = abs(wr) - abs(k1 * e11)  # C1 margin (Eq. 65): must stay > 0 for δ = 0
+    return out
+
+
+@kernel
+def bsmc_law(est, ref, g, p0):
+    """Wheel torques ``[τr, τl]`` of the BSMC, saturated at ``g[10]`` per wheel."""
+    terms = bsmc_terms(est, ref, g)
+    tau = linearizing_torque(terms[8:10], estimate_to_normal(est), p0)
+    tmax = g[10]
+    tau[0] = min(tmax, max(-tmax, tau[0]))
+    tau[1] = min(tmax, max(-tmax, tau[1]))
+    return tau
+
+
+def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | None = None,
+                    name: str = "controller") -> ct.NonlinearIOSystem:
+    """The BSMC as a static ``NonlinearIOSystem``.
+
+    Parameters
+    ----------
+    gains : BSMCGains, optional
+        Defaults to the paper's tracking gains. Becomes params ``bsmc_k1`` …
+    nominal : WMRParameters, optional
+        The nominal model the controller believes in (params ``ctrl_r`` …).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Inputs ``x_hat, y_hat, theta_hat, v_hat, omega_hat`` and the reference
+        signals; outputs ``tau_r, tau_l`` and the diagnostics ``s1, z, s2, D,
+        c1_margin``.
+    """
+    gains = gains or BSMCGains()
+    nominal = nominal or WMRParameters()
+    g0, p0 = gains.array, nominal.array
+    n_est = len(ESTIMATE_SIGNALS)
+
+    def outfcn(t, x, u, params):
+        g = _gain_array(params, g0)
+        p = params_array(params, "ctrl_", p0)
+        est, ref = u[:n_est], u[n_est:]
+        terms = bsmc_terms(est, ref, g)
+        tau = bsmc_law(est, ref, g, p)
+        return np.concatenate((tau, terms[[0, 1, 2, 3, 10]]))
+
+    return ct.nlsys(None, outfcn, name=name, inputs=list(ESTIMATE_SIGNALS + REF_SIGNALS),
+                    outputs=["tau_r", "tau_l", "s1", "z", "s2", "D", "c1_margin"],
+                    params={**gains.to_params(), **nominal.to_params("ctrl_")})
+
+
+def _gain_array(params, default):
+    if not params:
+        return default
+    return np.array([params.get("bsmc_" + n, default[i]) for i, n in enumerate(GAIN_NAMES)])
+
+
+# --- conditions C1–C3 -----------------------------------------------------------
+
+def check_c1(gains: BSMCGains, omega_ref: float, heading_error: float) -> float:
+    """Margin of condition C1 (Eq. 65), |ωr| − |k1 e1,1|, at one instant.
+
+    Returns the margin; a run whose reference has ωr → 0 somewhere violates C1
+    wherever the margin is <= 0 (monitored as the ``c1_margin`` output).
+    """
+    return abs(omega_ref) - abs(gains.k1 * wrap_angle(heading_error))
+
+
+def c2_margin(gains: BSMCGains) -> float:
+    """Smallest K2² − 4K1 of condition C2 (Proposition 3) over the uncertainty band.
+
+    Inside the boundary layer the heading loop is ξ̈1,1 = −K1 ξ1,1 − K2 ξ̇1,1
+    with K1 = 1 + k1 G, K2 = k1 + G, where the effective switching slope
+    G = γ1/μ1 times a factor in [1 − a1, 1 + a1]. K2² − 4K1 = (G − k1)² − 4,
+    so C2 (real poles: ξ1,1 never crosses zero) holds over the band iff
+    the interval of G misses [k1 − 2, k1 + 2].
+    """
+    lo = (1 - gains.a1) * gains.gamma1 / gains.mu1
+    hi = (1 + gains.a1) * gains.gamma1 / gains.mu1
+    worst = min(max(lo, min(hi, gains.k1)), hi)  # G in [lo, hi] nearest to k1
+    return (worst - gains.k1) ** 2 - 4.0
+
+
+def check_posture_conditions(gains: BSMCGains, theta0: float) -> None:
+    """Raise ``ValueError`` if C2 or C3 (Proposition 3) is violated."""
+    m = c2_margin(gains)
+    if not m > 0:
+        raise ValueError(f"condition C2 violated: K2^2 - 4 K1 = {m:.4g} <= 0 somewhere in the "
+                         f"uncertainty band (k1={gains.k1}, gamma1={gains.gamma1}, "
+                         f"mu1={gains.mu1}, a1={gains.a1}): the heading may cross zero")
+    if wrap_angle(theta0) == 0.0:
+        raise ValueError("condition C3 violated: theta(0) = 0, phi2 = k3 eta / (k1 theta) "
+                         "is singular at the start; turn the robot first")

@@ -1,0 +1,156 @@
+"""Reference generators: a flat path (xr(t), yr(t)) to normal-form references.
+
+A robot that cannot slide sideways follows a path with its heading along the
+tangent, so the whole reference is a function of the path and its first four
+time derivatives (the BSMC's φ̈2 needs ω̈r)::
+
+    θr = atan2(ẏ, ẋ),  vr = √(ẋ² + ẏ²),  ωr = (ẋÿ − ẏẍ) / vr²
+    ηr = xr sin θr − yr cos θr,  ξ2,1r = xr cos θr + yr sin θr,  ξ2,2r = vr − ωr ηr
+
+Posture stabilization is the all-zero reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import control as ct
+import numpy as np
+from ..kernel import kernel
+
+__all__ = ["REF_SIGNALS", "Path", "circle", "lemniscate", "posture", "path_from_callable",
+           "flat_reference", "sinusoid_path", "reference_generator", "get_path"]
+
+#: Order of the reference vector every controller kernel reads.
+REF_SIGNALS = ("x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "eta_r", "xi21_r",
+               "xi22_r", "domega_r", "ddomega_r", "dxi22_r")
+N_REF = len(REF_SIGNALS)
+
+
+@kernel
+def sinusoid_path(t, pp):
+    """Derivatives 0..4 of x = ax sin(wx t + φx) + cx and likewise y.
+
+    ``pp = [ax, wx, phx, cx, ay, wy, phy, cy]``; returns two arrays of length 5.
+    """
+    dx = np.empty(5)
+    dy = np.empty(5)
+    for k in range(5):
+        dx[k] = pp[0] * pp[1] ** k * math.sin(pp[1] * t + pp[2] + 0.5 * k * math.pi)
+        dy[k] = pp[4] * pp[5] ** k * math.sin(pp[5] * t + pp[6] + 0.5 * k * math.pi)
+    dx[0] += pp[3]
+    dy[0] += pp[7]
+    return dx, dy
+
+
+@kernel
+def flat_reference(dx, dy):
+    """The reference vector (order of :data:`REF_SIGNALS`) from path derivatives."""
+    x, x1, x2, x3, x4 = dx[0], dx[1], dx[2], dx[3], dx[4]
+    y, y1, y2, y3, y4 = dy[0], dy[1], dy[2], dy[3], dy[4]
+    sq = x1 * x1 + y1 * y1  # vr², with derivatives
+    if not sq > 0.0:
+        raise ValueError("reference path has zero speed: its tangent heading is undefined")
+    sq1 = 2.0 * (x1 * x2 + y1 * y2)
+    sq2 = 2.0 * (x2 * x2 + x1 * x3 + y2 * y2 + y1 * y3)
+    num = x1 * y2 - y1 * x2  # ωr vr², with derivatives
+    num1 = x1 * y3 - y1 * x3
+    num2 = x2 * y3 + x1 * y4 - y2 * x3 - y1 * x4
+    th = math.atan2(y1, x1)
+    v = math.sqrt(sq)
+    w = num / sq
+    dw = num1 / sq - num * sq1 / sq ** 2
+    ddw = num2 / sq - 2.0 * num1 * sq1 / sq ** 2 - num * sq2 / sq ** 2 + 2.0 * num * sq1 ** 2 / sq ** 3
+    dv = 0.5 * sq1 / v
+    c, s = math.cos(th), math.sin(th)
+    eta = x * s - y * c
+    xi21 = x * c + y * s
+    ref = np.empty(N_REF)
+    ref[0], ref[1], ref[2], ref[3], ref[4] = x, y, th, v, w
+    ref[5], ref[6], ref[7] = eta, xi21, v - w * eta
+    ref[8], ref[9] = dw, ddw
+    ref[10] = dv - dw * eta - w * (w * xi21)  # d/dt(vr − ωr ηr), η̇r = ωr ξ2,1r
+    return ref
+
+
+@dataclass(frozen=True)
+class Path:
+    """A named reference: a kernel ``(t, pp) -> (dx, dy)`` and its parameters.
+
+    ``kernel is None`` means posture stabilization (the zero reference).
+    """
+
+    name: str
+    kernel: Callable | None
+    pp: np.ndarray
+
+    def __call__(self, t: float) -> np.ndarray:
+        """The reference vector at time ``t``."""
+        if self.kernel is None:
+            return np.zeros(N_REF)
+        return flat_reference(*self.kernel(float(t), self.pp))
+
+    @property
+    def is_posture(self) -> bool:
+        return self.kernel is None
+
+
+def circle(radius: float = 1.0, rate: float = 0.05) -> Path:
+    """xr = R cos(w t), yr = R sin(w t) (the paper's Fig. 4: R = 1 m, w = 0.05 rad/s)."""
+    _positive(radius=radius, rate=rate)
+    return Path("circle", sinusoid_path,
+                np.array([radius, rate, math.pi / 2, 0.0, radius, rate, 0.0, 0.0]))
+
+
+def lemniscate(amplitude: float = 1.0, rate: float = 0.04) -> Path:
+    """xr = A sin(w t), yr = A sin(2 w t) (the paper's Fig. 2: A = 1, w = 0.04 rad/s)."""
+    _positive(amplitude=amplitude, rate=rate)
+    return Path("lemniscate", sinusoid_path,
+                np.array([amplitude, rate, 0.0, 0.0, amplitude, 2 * rate, 0.0, 0.0]))
+
+
+def posture() -> Path:
+    """The zero reference: stabilize the pose (0, 0, 0)."""
+    return Path("posture", None, np.zeros(0))
+
+
+def path_from_callable(fun: Callable[[float], tuple], name: str = "custom") -> Path:
+    """A user path: ``fun(t) -> (dx, dy)``, each the path coordinate and its
+    first four time derivatives. Pass a ``numba.njit`` function to use it on
+    the fast path too."""
+    return Path(name, lambda t, pp: tuple(np.asarray(a, float) for a in fun(t)), np.zeros(0))
+
+
+PRESETS = {"circle": circle, "lemniscate": lemniscate, "posture": posture}
+
+
+def get_path(reference: str | Path) -> Path:
+    """A preset by name, or ``reference`` itself if it is a :class:`Path`."""
+    if isinstance(reference, Path):
+        return reference
+    try:
+        return PRESETS[reference]()
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown reference {reference!r}; choose one of "
+                         f"{', '.join(PRESETS)} or pass a Path") from None
+
+
+def reference_generator(reference: str | Path = "circle", name: str = "reference") -> ct.NonlinearIOSystem:
+    """A source block whose outputs are the signals of :data:`REF_SIGNALS`.
+
+    Parameters
+    ----------
+    reference : str or Path
+        ``"circle"``, ``"lemniscate"``, ``"posture"`` or a :class:`Path`.
+    """
+    path = get_path(reference)
+    return ct.nlsys(None, lambda t, x, u, params: path(t), name=name,
+                    inputs=0, outputs=list(REF_SIGNALS))
+
+
+def _positive(**values):
+    for k, v in values.items():
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{k} must be a finite positive number, got {v!r}")
