@@ -1,0 +1,49 @@
+"""Assemble a closed loop from blocks with ``control.interconnect``.
+
+Blocks meet only through signal names (``docs/design.md``), so any
+estimator or controller with the contract's signals drops in.
+"""
+
+from __future__ import annotations
+
+import control as ct
+
+__all__ = ["closed_loop", "LOOP_OUTPUTS"]
+
+#: Signals a closed loop exposes when some block provides them, in this order.
+LOOP_OUTPUTS = ("x", "y", "theta", "omega_r", "omega_l", "x_ref", "y_ref", "theta_ref",
+                "tau_r", "tau_l", "taud_r", "taud_l", "x_meas", "y_meas", "theta_meas",
+                "x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat",
+                "s1", "z", "s2", "D", "c1_margin")
+
+
+def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
+                controller: ct.NonlinearIOSystem, estimator: ct.NonlinearIOSystem,
+                disturbance: ct.NonlinearIOSystem, sensor: ct.NonlinearIOSystem | None = None,
+                name: str = "closed_loop") -> ct.InterconnectedSystem:
+    """Connect plant, reference, disturbance, (sensor,) estimator and controller.
+
+    Parameters
+    ----------
+    plant, reference, controller, estimator, disturbance : NonlinearIOSystem
+        Blocks with the signal names of the contract; every input of every
+        block must be some other block's output.
+    sensor : NonlinearIOSystem, optional
+        Maps ``x, y, theta`` to ``x_meas, y_meas, theta_meas``; required when
+        the estimator reads measurements.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        No external inputs; outputs: the names of :data:`LOOP_OUTPUTS` that
+        some block provides.
+    """
+    blocks = [b for b in (plant, disturbance, reference, sensor, estimator, controller)
+              if b is not None]
+    provided = {s for b in blocks for s in b.output_labels}
+    missing = sorted({s for b in blocks for s in b.input_labels} - provided)
+    if missing:
+        raise ValueError(f"no block provides the signal(s) {missing}; "
+                         "an estimator that reads x_meas needs a sensor block")
+    outlist = [s for s in LOOP_OUTPUTS if s in provided]
+    return ct.interconnect(blocks, inplist=[], outlist=outlist, outputs=outlist, name=name)

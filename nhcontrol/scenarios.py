@@ -1,0 +1,55 @@
+"""The paper's scenarios (Section 8), by name."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .blocks.bsmc import BSMCGains
+
+__all__ = ["Scenario", "SCENARIOS", "get_scenario"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Initial conditions, gains and horizon of one of the paper's runs.
+
+    Poses are ``(x [m], y [m], theta [rad])``; ``observer`` holds the HGO
+    gains ``(h11, h12, h21, h22)``, ``eps`` and ``L_eta``.
+    """
+
+    name: str
+    reference: str
+    gains: BSMCGains
+    x0: tuple[float, float, float]
+    xhat0: tuple[float, float, float]
+    t_final: float
+    observer: tuple[float, float, float, float] = (2.0, 3.0, 6.0, 11.0)
+    eps: float = 0.01
+    L_eta: float = 5.0
+    notes: str = field(default="", compare=False)
+
+
+# Tracking gains of Section 8 with the damped inverse δ = 0.01 (the C1 remedy,
+# see nhcontrol.blocks.bsmc); δ = 0 is the paper's law exactly.
+_TRACKING = BSMCGains(delta=0.01)
+_TRACK_X0 = (0.3, 0.7, math.radians(45))
+_TRACK_XHAT0 = (0.0, 0.0, math.radians(57))
+
+SCENARIOS = {
+    "circle": Scenario("circle", "circle", _TRACKING, _TRACK_X0, _TRACK_XHAT0, 30.0,
+                       notes="Fig. 4 and Table 2: xr = cos(0.05 t), yr = sin(0.05 t)"),
+    "lemniscate": Scenario("lemniscate", "lemniscate", _TRACKING, _TRACK_X0, _TRACK_XHAT0, 160.0,
+                           notes="Figs. 2-3: xr = sin(0.04 t), yr = sin(0.08 t), one period 157 s"),
+    "posture": Scenario("posture", "posture", BSMCGains.posture(), (5.0, 5.0, math.radians(90)),
+                        (0.0, 0.0, math.radians(45)), 10.0, observer=(6.0, 13.0, 2.0, 6.0),
+                        L_eta=12.0, notes="Figs. 5-6: stabilize (5 m, 5 m, 90 deg) to the origin"),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name`` (``circle``, ``lemniscate`` or ``posture``)."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(SCENARIOS)}") from None
