@@ -46,6 +46,13 @@ def positive_float(text: str) -> float:
     return value
 
 
+def torque_bound(text: str) -> float:
+    """A positive number or ``inf``."""
+    if text.strip().lower() in ("inf", "none"):
+        return math.inf
+    return positive_float(text)
+
+
 def _join_signed(argv: list[str]) -> list[str]:
     """``--x0 -3,2,-60`` → ``--x0=-3,2,-60`` so argparse does not read a flag."""
     out, i = [], 0

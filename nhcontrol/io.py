@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_json", "write_csv", "write_response_csv", "save_figure"]
+__all__ = ["atomic_path", "write_text", "write_json", "write_csv", "write_response_csv",
+           "save_figure"]
 
 
 @contextmanager
@@ -45,6 +46,13 @@ def _clean(obj):
     if isinstance(obj, np.bool_):
         return bool(obj)
     return obj
+
+
+def write_text(text: str, path) -> Path:
+    """Write a text file (markdown tables, notes) atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
 
 
 def write_json(obj, path) -> Path:

@@ -54,6 +54,6 @@ def test_failed_run_leaves_earlier_results_untouched(tmp_path):
     assert main(["simulate", "--t-final", "1", "--out", str(out)]) == 0
     before = (out / "trajectory.csv").read_bytes()
     assert main(["simulate", "--reference", "posture", "--estimator", "hgo", "--t-final", "2",
-                 "--out", str(out)]) == 2  # diverges (HGO peaking, no torque bound)
+                 "--tau-max", "inf", "--out", str(out)]) == 2  # diverges (HGO peaking, no torque bound)
     assert (out / "trajectory.csv").read_bytes() == before
     assert not [p for p in out.iterdir() if p.name.startswith(".")]

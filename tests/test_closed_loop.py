@@ -86,4 +86,4 @@ def test_divergence_is_reported_with_time_and_state():
     """Output feedback for the posture without a torque bound: the HGO peaks
     and the robot is thrown out of the box; the error says when and where."""
     with pytest.raises(SimulationError, match=r"diverged at t = [0-9.]+ s.*plant_x="):
-        simulate("posture", estimator="hgo", t_final=2)
+        simulate("posture", estimator="hgo", t_final=2, tau_max=math.inf)

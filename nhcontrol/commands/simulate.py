@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    from ..cli import finite_float, pose_deg, positive_float
+    from ..cli import finite_float, pose_deg, positive_float, torque_bound
     from ..simulate import CONTROLLERS, ESTIMATORS
     p = sub.add_parser(
         "simulate", help="simulate one closed-loop run",
@@ -28,8 +28,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--x0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG")
     p.add_argument("--xhat0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG",
                    help="initial pose estimate of the observer")
-    p.add_argument("--tau-max", type=positive_float, default=None, metavar="NM",
-                   help="per-wheel torque bound (globally bounded control)")
+    p.add_argument("--tau-max", type=torque_bound, default=None, metavar="NM",
+                   help="per-wheel torque bound (globally bounded control); 'inf' for none "
+                        "(default: none, 40 N m for posture under output feedback)")
     p.add_argument("--eps", type=positive_float, default=None, help="HGO epsilon")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR")

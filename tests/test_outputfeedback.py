@@ -1,0 +1,62 @@
+"""Output feedback with the HGO: claims of issue 4 on trajectories."""
+
+import math
+
+import numpy as np
+import pytest
+
+from nhcontrol.metrics import metrics, position_error
+from nhcontrol.outputfeedback import velocity_error_bound
+from nhcontrol.plotting import signal
+from nhcontrol.simulate import simulate
+
+
+def after(resp, t0):
+    return resp.time >= t0
+
+
+def test_circle_output_feedback_tracks_and_velocity_error_matches_prediction():
+    resp = simulate("circle", estimator="hgo", t_final=30)
+    late = after(resp, 5)
+    assert position_error(resp)[late].max() < 0.02
+    ev = np.abs(signal(resp, "v") - signal(resp, "v_hat"))[late].max()
+    # the unknown input the HGO integrates is ≈ −β̄0 τd (see outputfeedback.py)
+    assert ev == pytest.approx(velocity_error_bound("circle"), rel=0.05)
+    assert np.abs(signal(resp, "omega") - signal(resp, "omega_hat"))[late].max() < 1e-3
+
+
+def test_without_disturbance_errors_vanish():
+    resp = simulate("circle", estimator="hgo", t_final=15, disturbance=False)
+    late = after(resp, 5)
+    assert position_error(resp)[late].max() < 5e-3
+    assert np.abs(signal(resp, "v") - signal(resp, "v_hat"))[late].max() < 1e-3
+
+
+def test_velocity_error_scales_with_eps():
+    errors = [metrics(simulate("circle", estimator="hgo", eps=e, t_final=8), 5)["max_v_error"]
+              for e in (0.01, 0.005)]
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.05)
+
+
+def test_posture_output_feedback_measured_bound():
+    """Paper's posture gains, 7 m initial estimation error, +20 %, τd, 40 N·m bound.
+
+    Measured: θ within 1e-4 rad and y within 1 mm by t = 10 s, but x keeps a
+    2.6 cm oscillation at the disturbance frequency (the HGO's velocity bias
+    ε h2,1/h2,2 · 2 P4,0 |τd| = 0.17 m/s acting along the heading), so the
+    issue's 1 cm at t = 10 s holds only for smaller ε (checked below)."""
+    resp = simulate("posture", estimator="hgo", t_final=10)
+    late = after(resp, 6)
+    assert np.abs(signal(resp, "theta")[late]).max() < 1e-3
+    assert np.abs(signal(resp, "y")[late]).max() < 1e-2
+    assert 0.015 < np.abs(signal(resp, "x")[late]).max() < 0.035
+    assert np.abs(signal(resp, "tau_r")).max() <= 40.0 + 1e-9
+    small = simulate("posture", estimator="hgo", t_final=10, eps=0.0025)
+    assert np.abs(np.array([signal(small, n)[-1] for n in ("x", "y", "theta")])).max() < 0.01
+
+
+def test_posture_output_feedback_long_run_finishes_and_stays_bounded():
+    resp = simulate("posture", estimator="hgo", t_final=60)
+    late = after(resp, 10)
+    assert position_error(resp)[late].max() < 0.035
+    assert np.abs(signal(resp, "theta")[late]).max() < 1e-3
