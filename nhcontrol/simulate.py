@@ -47,7 +47,7 @@ def _bsmc(gains, nominal, **_):
 
 def _backstepping(gains, nominal, **_):
     from .blocks.backstepping import backstepping_controller
-    return backstepping_controller(nominal=nominal)
+    return backstepping_controller(gains, nominal)  # BSMCGains -> BacksteppingGains.from_bsmc
 
 
 CONTROLLERS = {"bsmc": _bsmc, "backstepping": _backstepping}
@@ -89,6 +89,8 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
         true = nominal.scaled(1 + uncertainty)
     if gains is None:
         gains = scenario.gains if not path.is_posture else get_scenario("posture").gains
+    if tau_max is None and estimator != "state":
+        tau_max = (get_scenario("posture") if path.is_posture else scenario).ofb_tau_max
     if tau_max is not None:
         gains = replace(gains, tau_max=tau_max)
     if controller not in CONTROLLERS:
@@ -174,7 +176,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     gains : BSMCGains, optional
         Controller gains (default: the scenario's).
     tau_max : float, optional
-        Per-wheel torque bound [N·m] (Khalil's globally bounded control).
+        Per-wheel torque bound [N·m] (Khalil's globally bounded control);
+        default none, except the scenario's ``ofb_tau_max`` under output
+        feedback (40 N·m for the posture; ``math.inf`` switches it off).
     eps : float, optional
         HGO ε (default the paper's 0.01).
     dt : float
