@@ -1,0 +1,561 @@
+"""Estimators: state pass-through, the paper's full-order HGO, a filterpy EKF.
+
+Every estimator block outputs the same five signals,
+``x_hat, y_hat, theta_hat, v_hat, omega_hat`` (:data:`ESTIMATE_SIGNALS`), so
+swapping estimators changes one block of the diagram and nothing else.
+
+* :func:`state_estimator` - static pass-through of the plant state (state
+  feedback); inputs are the plant states.
+* :func:`hgo_estimator` - the full-order high-gain observer of Eq. 72,
+  continuous time; inputs ``x_meas, y_meas, theta_meas, tau_r, tau_l``.
+* :func:`ekf_estimator` - a discrete-time extended Kalman filter (filterpy)
+  at sample time ``Ts``, same inputs; it can only run in a sampled-data loop
+  (see :mod:`nhcontrol.sampled`).
+
+The model equations come from :mod:`nhcontrol.systems.wmr`; the kernels here
+(:func:`hgo_rhs`, :func:`estimate_output`, :func:`plant_step`,
+:func:`plant_step_jacobian`, :func:`ekf_process_noise`, :func:`wrap_angle`;
+numba, :data:`nhcontrol.kernel.kernel`) only add the observer terms, so the
+compiled fast path can call them too.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import control as ct
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from ..kernel import kernel
+from ..systems.wmr import (
+    WMRParameters,
+    nf_rhs,
+    normal_form,
+    normal_form_inverse,
+    params_array,
+    plant_rhs,
+    wheel_to_body,
+)
+from .plant import PLANT_STATES
+
+__all__ = [
+    "ESTIMATE_SIGNALS",
+    "MEAS_SIGNALS",
+    "ESTIMATOR_INPUTS",
+    "HGO_STATES",
+    "HGO_GAIN_NAMES",
+    "HGO_PREFIX",
+    "HGO_TRACKING",
+    "HGO_POSTURE",
+    "XHAT0_TRACKING",
+    "XHAT0_POSTURE",
+    "EKF_PREFIX",
+    "hgo_rhs",
+    "estimate_output",
+    "plant_step",
+    "plant_step_jacobian",
+    "ekf_process_noise",
+    "validate_hgo_gains",
+    "hgo_initial_state",
+    "state_estimator",
+    "hgo_estimator",
+    "ekf_estimator",
+    "ekf_initial_state",
+    "wrap_angle",
+]
+
+ESTIMATE_SIGNALS = ("x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat")
+MEAS_SIGNALS = ("x_meas", "y_meas", "theta_meas")
+ESTIMATOR_INPUTS = MEAS_SIGNALS + ("tau_r", "tau_l")
+HGO_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
+HGO_GAIN_NAMES = ("h11", "h12", "h21", "h22", "eps1", "eps2", "L_eta")
+HGO_PREFIX = "hgo_"
+EKF_PREFIX = "ekf_"
+STATE_PREFIX = "est_"
+
+#: The paper's observer gains (Section 8), tracking and posture scenarios.
+HGO_TRACKING = dict(h11=2.0, h12=3.0, h21=6.0, h22=11.0, eps1=0.01, eps2=0.01, L_eta=5.0)
+HGO_POSTURE = dict(h11=6.0, h12=13.0, h21=2.0, h22=6.0, eps1=0.01, eps2=0.01, L_eta=12.0)
+#: The paper's initial pose guesses (x̂, ŷ, θ̂) [m, m, rad].
+XHAT0_TRACKING = (0.0, 0.0, math.radians(57.0))
+XHAT0_POSTURE = (0.0, 0.0, math.radians(45.0))
+
+
+# --------------------------------------------------------------------------
+# kernels
+# --------------------------------------------------------------------------
+
+@kernel
+def hgo_rhs(zh, meas, tau, gains, p0):
+    """Full-order high-gain observer, Eq. 72.
+
+    Parameters
+    ----------
+    zh : array (5,)
+        Normal-form estimate ``[eta_hat, xi11_hat, xi12_hat, xi21_hat, xi22_hat]``.
+    meas : array (3,)
+        Measured pose ``[x, y, theta]``; ``theta`` must be continuous
+        (unwrapped), because y1 = ξ1,1 = θ is integrated by the observer.
+    tau : array (2,)
+        Applied control torques ``[tau_r, tau_l]``.
+    gains : array (7,)
+        ``[h11, h12, h21, h22, eps1, eps2, L_eta]``.
+    p0 : array (5,)
+        Nominal parameters ``[r, m, L, d, I]`` (for Γ̄0, β̄0).
+
+    Returns
+    -------
+    array (5,)
+        d/dt of ``zh``: the nominal normal-form model (τd = 0) plus the
+        output-injection terms Lη (ζ − η̂) and (hi,1/εi, hi,2/εi²)(yi − ξ̂i,1).
+    """
+    h11, h12, h21, h22 = gains[0], gains[1], gains[2], gains[3]
+    eps1, eps2, l_eta = gains[4], gains[5], gains[6]
+    # ζ = η, y1 = θ, y2 = ξ2,1 are functions of the pose only: the normal-form
+    # map at zero wheel speeds gives them without re-typing the formulas.
+    pose = np.zeros(5)
+    pose[0], pose[1], pose[2] = meas[0], meas[1], meas[2]
+    zm = normal_form(pose, p0)
+    out = nf_rhs(zh, tau, np.zeros(2), p0)
+    e1 = zm[1] - zh[1]
+    e2 = zm[3] - zh[3]
+    out[0] += l_eta * (zm[0] - zh[0])
+    out[1] += h11 / eps1 * e1
+    out[2] += h12 / (eps1 * eps1) * e1
+    out[3] += h21 / eps2 * e2
+    out[4] += h22 / (eps2 * eps2) * e2
+    return out
+
+
+@kernel
+def estimate_output(zh, p0):
+    """Normal-form estimate to ``[x_hat, y_hat, theta_hat, v_hat, omega_hat]``.
+
+    The pose comes from T⁻¹ (:func:`normal_form_inverse`); ω̂ = ξ̂1,2 and
+    v̂ = ξ̂2,2 + ω̂ η̂ (the inverse of ξ2,2 = v − ω η).
+    """
+    xs = normal_form_inverse(zh, p0)
+    out = np.empty(5)
+    out[0], out[1], out[2] = xs[0], xs[1], xs[2]
+    out[3] = zh[4] + zh[2] * zh[0]
+    out[4] = zh[2]
+    return out
+
+
+@kernel
+def plant_step(x, tau, p, dt):
+    """One RK4 step of the disturbance-free plant, torque held over ``dt``.
+
+    The EKF's prediction model: :func:`plant_rhs` with τd = 0 (the filter
+    does not know the disturbance; its process noise covers it).
+    """
+    taud = np.zeros(2)
+    k1 = plant_rhs(x, tau, taud, p)
+    k2 = plant_rhs(x + 0.5 * dt * k1, tau, taud, p)
+    k3 = plant_rhs(x + 0.5 * dt * k2, tau, taud, p)
+    k4 = plant_rhs(x + dt * k3, tau, taud, p)
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@kernel
+def plant_step_jacobian(x, tau, p, dt):
+    """F = ∂ plant_step / ∂x by central differences of the same RK4 step.
+
+    Steps hj = 1e-6 (1 + |xj|): truncation O(h²) and round-off O(1e-16/h)
+    both stay near 1e-10 relative, far below any filter tolerance.
+    """
+    n = x.shape[0]
+    jac = np.empty((n, n))
+    for j in range(n):
+        h = 1e-6 * (1.0 + abs(x[j]))
+        xp = x.copy()
+        xm = x.copy()
+        xp[j] += h
+        xm[j] -= h
+        jac[:, j] = (plant_step(xp, tau, p, dt) - plant_step(xm, tau, p, dt)) / (2.0 * h)
+    return jac
+
+
+@kernel
+def ekf_process_noise(F, accel_std, p, dt):
+    """Discrete white-noise-acceleration covariance Q = G diag(σa²) Gᵀ.
+
+    The unknown body accelerations a = (v̇, ω̇) (std ``accel_std`` =
+    [σv̇ m/s², σω̇ rad/s²]) are held over a step. They change the wheel
+    speeds by W a dt, W = (1/r) [[1, L], [1, −L]], and the pose by
+    (∂q/∂ϖ) W a dt²/2; over one step ∂q/∂ϖ is F[:3, 3:] (≈ C(q) dt), so
+    G = [F[:3, 3:] dt/2; dt I] W (Bar-Shalom's piecewise-constant model).
+    Working in (v̇, ω̇) rather than per wheel keeps the two channels apart:
+    the paper's disturbance is common-mode (all v̇, no ω̇).
+    """
+    r, L = p[0], p[2]
+    W = np.array([[1.0 / r, L / r], [1.0 / r, -L / r]])
+    G = np.zeros((5, 2))
+    G[:3, :] = F[:3, 3:] * (0.5 * dt)
+    G[3, 0] = dt
+    G[4, 1] = dt
+    G = G @ W
+    S = np.diag(accel_std * accel_std)
+    return G @ S @ G.T
+
+
+@kernel
+def wrap_angle(a):
+    """Angle wrapped to (−π, π]."""
+    return a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
+
+
+# --------------------------------------------------------------------------
+# validation and initial states
+# --------------------------------------------------------------------------
+
+def _finite(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return v
+
+
+def validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta) -> np.ndarray:
+    """Check the observer gains and return the kernel vector.
+
+    Raises
+    ------
+    ValueError
+        If a gain is not finite; if s² + hi,1 s + hi,2 is not Hurwitz (a
+        second-order polynomial is Hurwitz iff hi,1 > 0 and hi,2 > 0); if
+        εi ≤ 0 or Lη ≤ 0.
+    """
+    g = dict(zip(HGO_GAIN_NAMES, (h11, h12, h21, h22, eps1, eps2, L_eta)))
+    g = {k: _finite(f"HGO gain {k}", v) for k, v in g.items()}
+    for i in (1, 2):
+        a, b = g[f"h{i}1"], g[f"h{i}2"]
+        if not (a > 0 and b > 0):
+            raise ValueError(
+                f"HGO gains h{i}1={a!r}, h{i}2={b!r}: s^2 + h{i}1 s + h{i}2 is not "
+                f"Hurwitz (needs h{i}1 > 0 and h{i}2 > 0)")
+        if not g[f"eps{i}"] > 0:
+            raise ValueError(f"HGO gain eps{i} must be > 0, got {g[f'eps{i}']!r}")
+    if not g["L_eta"] > 0:
+        raise ValueError(f"HGO gain L_eta must be > 0, got {g['L_eta']!r}")
+    return np.array([g[k] for k in HGO_GAIN_NAMES])
+
+
+def _pose_guess(xhat0: Sequence[float]) -> np.ndarray:
+    """(x, y, θ[, v, ω]) guess as a checked 5-vector [x, y, θ, v, ω]."""
+    guess = np.asarray(xhat0, dtype=float).ravel()
+    if guess.size not in (3, 5):
+        raise ValueError(f"initial estimate must be (x, y, theta[, v, omega]), got {xhat0!r}")
+    if not np.all(np.isfinite(guess)):
+        raise ValueError(f"initial estimate must be finite, got {xhat0!r}")
+    return np.concatenate([guess, np.zeros(5 - guess.size)])
+
+
+def hgo_initial_state(xhat0: Sequence[float] = XHAT0_TRACKING,
+                      p0: WMRParameters | None = None) -> np.ndarray:
+    """Initial HGO state (normal-form estimate) from a pose guess.
+
+    Parameters
+    ----------
+    xhat0 : sequence
+        ``(x, y, theta)`` [m, m, rad], optionally followed by ``(v, omega)``
+        (default 0: the velocities are unknown). The paper uses
+        x̂ = ŷ = 0 with θ̂ = 57° (tracking, :data:`XHAT0_TRACKING`) or 45°
+        (posture, :data:`XHAT0_POSTURE`).
+    p0 : WMRParameters, optional
+        Nominal parameters (only r, L matter, and cancel for the result).
+
+    Returns
+    -------
+    ndarray (5,)
+        ``[eta_hat, xi11_hat, xi12_hat, xi21_hat, xi22_hat]``.
+    """
+    p = (p0 or WMRParameters()).array
+    x, y, th, v, w = _pose_guess(xhat0)
+    wr, wl = (v + p[2] * w) / p[0], (v - p[2] * w) / p[0]
+    return normal_form(np.array([x, y, th, wr, wl]), p)
+
+
+# --------------------------------------------------------------------------
+# blocks
+# --------------------------------------------------------------------------
+
+def state_estimator(params: WMRParameters | None = None,
+                    name: str = "estimator") -> ct.NonlinearIOSystem:
+    """Pass-through estimator for state feedback.
+
+    Parameters
+    ----------
+    params : WMRParameters, optional
+        Parameters used to convert the measured wheel speeds to (v, ω); only
+        r and L are used, as params ``est_r, est_L``. Default nominal; pass
+        the plant's true values for exact state feedback.
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static; inputs the plant states ``x, y, theta, omega_r, omega_l``,
+        outputs ``x_hat, y_hat, theta_hat, v_hat, omega_hat``.
+    """
+    params = params or WMRParameters()
+    default = params.array
+
+    def outfcn(t, x, u, prm):
+        v, w = wheel_to_body(u[3], u[4], params_array(prm, STATE_PREFIX, default))
+        return np.array([u[0], u[1], u[2], v, w])
+
+    return ct.nlsys(None, outfcn, name=name, inputs=list(PLANT_STATES),
+                    outputs=list(ESTIMATE_SIGNALS),
+                    params={f"{STATE_PREFIX}r": params.r, f"{STATE_PREFIX}L": params.L})
+
+
+def _hgo_gains(prm: Mapping[str, float], default: np.ndarray) -> np.ndarray:
+    """Gain vector from a params dict; overrides are validated (cheap, per call)."""
+    if not prm:
+        return default
+    g = np.array([prm.get(HGO_PREFIX + k, default[i]) for i, k in enumerate(HGO_GAIN_NAMES)])
+    if np.array_equal(g, default):
+        return default
+    return validate_hgo_gains(*g)
+
+
+def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: float = 11.0,
+                  eps1: float = 0.01, eps2: float = 0.01, L_eta: float = 5.0, *,
+                  p0: WMRParameters | None = None,
+                  xhat0: Sequence[float] = XHAT0_TRACKING,
+                  name: str = "estimator") -> ct.NonlinearIOSystem:
+    """The paper's full-order high-gain observer (Eq. 72) as a block.
+
+    Parameters
+    ----------
+    h11, h12, h21, h22 : float
+        Observer polynomial coefficients: s² + hi,1 s + hi,2 must be Hurwitz.
+        Defaults are the paper's tracking gains (:data:`HGO_TRACKING`; use
+        ``hgo_estimator(**HGO_POSTURE)`` for posture).
+    eps1, eps2 : float
+        High-gain parameters εi > 0: channel i's linearized error poles are
+        the roots of s² + hi,1 s + hi,2 divided by εi.
+    L_eta : float
+        Internal-observer gain Lη > 0 (the η̂ error pole is −Lη).
+    p0 : WMRParameters, optional
+        Nominal model (default: the paper's nominal values), as params
+        ``hgo_r, hgo_m, hgo_L, hgo_d, hgo_I``.
+    xhat0 : sequence
+        Initial pose guess ``(x, y, theta[, v, omega])``; its normal-form image
+        (:func:`hgo_initial_state`) is stored as ``sys.initial_state``
+        (python-control blocks carry no initial state of their own).
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Continuous time; inputs ``x_meas, y_meas, theta_meas, tau_r, tau_l``;
+        states ``eta_hat, xi11_hat, xi12_hat, xi21_hat, xi22_hat``; outputs
+        ``x_hat, y_hat, theta_hat, v_hat, omega_hat``; params
+        ``hgo_h11 … hgo_L_eta`` and the nominal model ``hgo_r … hgo_I``.
+
+    Raises
+    ------
+    ValueError
+        Non-Hurwitz gain pair, εi ≤ 0, Lη ≤ 0, non-finite gains, or a
+        non-finite initial estimate.
+
+    Notes
+    -----
+    With ε = 0.01 the observer poles sit near −100 ± 141j (tracking channel 1)
+    and −300 ± 141j rad/s: a loop containing it is stiff for explicit
+    solvers, and the estimates peak during the transient (≈ 1/ε times the
+    initial error).
+    """
+    gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
+    p0 = p0 or WMRParameters()
+    pdefault = p0.array
+    z0 = hgo_initial_state(xhat0, p0)
+
+    def updfcn(t, zh, u, prm):
+        return hgo_rhs(zh, u[:3], u[3:5], _hgo_gains(prm, gains),
+                       params_array(prm, HGO_PREFIX, pdefault))
+
+    def outfcn(t, zh, u, prm):
+        return estimate_output(zh, params_array(prm, HGO_PREFIX, pdefault))
+
+    params = {HGO_PREFIX + k: float(v) for k, v in zip(HGO_GAIN_NAMES, gains)}
+    params |= p0.to_params(HGO_PREFIX)
+    sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(ESTIMATOR_INPUTS),
+                   states=list(HGO_STATES), outputs=list(ESTIMATE_SIGNALS), params=params)
+    sys.initial_state = z0
+    return sys
+
+
+# ---- EKF -----------------------------------------------------------------
+
+_H = np.hstack([np.eye(3), np.zeros((3, 2))])  # the pose is measured directly
+
+
+def _pose_residual(z, hx):
+    """Innovation z − h(x̂) with the heading wrapped to (−π, π].
+
+    A sensor that reports θ wrapped (or a 2π jump) then still gives a small
+    innovation, and θ̂ stays continuous.
+    """
+    y = z - hx
+    y[2] = wrap_angle(y[2])
+    return y
+
+
+class _WMRFilter(ExtendedKalmanFilter):
+    """filterpy EKF whose prediction is the nonlinear RK4 step of the plant."""
+
+    def __init__(self, p, dt):
+        super().__init__(dim_x=5, dim_z=3, dim_u=2)
+        self._p, self._dt = p, dt
+
+    def predict_x(self, u=0):
+        # filterpy's default is the linear x ← F x + B u; the covariance
+        # step P ← F P Fᵀ + Q (in predict) uses the F set by the caller.
+        self.x = plant_step(self.x, u, self._p, self._dt)
+
+
+def ekf_initial_state(xhat0: Sequence[float] = XHAT0_TRACKING,
+                      p0: WMRParameters | None = None,
+                      P0: Sequence[float] | np.ndarray = (1.0, 1.0, 0.5, 20.0, 20.0)
+                      ) -> np.ndarray:
+    """Initial EKF block state ``[x̂ (5), vec(P0) (25)]`` from a pose guess.
+
+    Parameters
+    ----------
+    xhat0 : sequence
+        ``(x, y, theta[, v, omega])`` guess, as for :func:`hgo_initial_state`.
+    p0 : WMRParameters, optional
+        Nominal r, L (to turn v, ω into wheel speeds).
+    P0 : sequence of 5 or array (5, 5)
+        Initial standard deviations ``(σx, σy, σθ, σϖr, σϖl)`` [m, m, rad,
+        rad/s, rad/s], or a full covariance matrix. The default (1 m, 0.5
+        rad, 20 rad/s ≈ 1 m/s) covers the paper's tracking guess (0.76 m,
+        12° off); the pose is measured directly (H = [I 0] is linear), so an
+        over-large P0 costs nothing: the first update snaps x̂ to the
+        measurement.
+    """
+    p = (p0 or WMRParameters()).array
+    x, y, th, v, w = _pose_guess(xhat0)
+    P0 = np.asarray(P0, dtype=float)
+    if P0.shape == (5,):
+        P0 = np.diag(P0 ** 2)
+    if P0.shape != (5, 5) or not np.all(np.isfinite(P0)):
+        raise ValueError(f"P0 must be 5 standard deviations or a 5x5 matrix, got {P0!r}")
+    if not np.allclose(P0, P0.T) or np.linalg.eigvalsh(P0).min() <= 0:
+        raise ValueError("P0 must be symmetric positive definite")
+    wr, wl = (v + p[2] * w) / p[0], (v - p[2] * w) / p[0]
+    return np.concatenate([[x, y, th, wr, wl], P0.ravel()])
+
+
+def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
+                  meas_std: float | Sequence[float] = (1e-3, 1e-3, 1e-3),
+                  accel_std: Sequence[float] = (50.0, 5.0),
+                  xhat0: Sequence[float] = XHAT0_TRACKING,
+                  P0: Sequence[float] | np.ndarray = (1.0, 1.0, 0.5, 20.0, 20.0),
+                  name: str = "estimator") -> ct.NonlinearIOSystem:
+    """Extended Kalman filter (filterpy) as a discrete-time block.
+
+    filterpy's filter keeps its own state; a python-control block must be a
+    pure function of (t, x, u, params). So the block's states are the filter's
+    x̂ and P, and every update rebuilds an ``ExtendedKalmanFilter`` from them,
+    corrects with the measured pose, predicts one step, and returns the new
+    (x̂, P).
+
+    Parameters
+    ----------
+    Ts : float
+        Sample time [s]; every block of the loop must share it.
+    p0 : WMRParameters, optional
+        Nominal model (params ``ekf_r … ekf_I``).
+    meas_std : float or sequence of 3
+        Pose-measurement noise std (σx, σy, σθ) [m, m, rad]: R = diag(σ²).
+        Match the sensor block's ``noise_std``; keep it > 0 even for a
+        noise-free sensor (it sets how hard the filter trusts the pose).
+    accel_std : sequence of 2
+        Std (σv̇ [m/s²], σω̇ [rad/s²]) of the body accelerations the model
+        does not know (process noise, see :func:`ekf_process_noise`).
+        Default (50, 5): the paper's disturbance τd = 5 sin 3t N·m on *both*
+        wheels gives (τdr + τdl)/(r m) = 50 m/s² of forward acceleration and
+        no angular acceleration (L (τdr − τdl)/(r I) = 0), and the filter's
+        model has τd = 0; the 5 rad/s² covers ±20 % parameter errors on the
+        commanded ω̇ (the circle's ω̇ demand is small).
+    xhat0, P0 :
+        Initial guess and spread (:func:`ekf_initial_state`), stored as
+        ``sys.initial_state``.
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Discrete time (``dt = Ts``); inputs ``x_meas, y_meas, theta_meas,
+        tau_r, tau_l``; states ``xhat_x, xhat_y, xhat_theta, xhat_omega_r,
+        xhat_omega_l`` and ``P_i_j`` (row-major); outputs ``x_hat, y_hat,
+        theta_hat, v_hat, omega_hat``.
+
+    Notes
+    -----
+    Step k: update with z_k (H = [I₃ 0], heading innovation wrapped), then
+    predict with τ_k over Ts (RK4 of :func:`plant_rhs`, τd = 0, Jacobian F by
+    central differences of the same step). The state is therefore the
+    one-step prediction x̂(k|k−1) and the output reads it: the block has no
+    direct feedthrough (no algebraic loop through the controller), at the
+    price of one sample (1 ms) of delay.
+
+    Tuning: per axis the filter is a Kalman filter on a double integrator
+    (pose ← speed ← unknown acceleration). With per-sample pose noise σ and
+    white acceleration σa, its bandwidth is ωn ≈ √(σa / σ) (the continuous
+    limit of q/r = σa² Ts / (σ² Ts), valid while ωn Ts ≪ 1), and it lags an
+    unknown acceleration a by a/ωn² in pose and √2 a/ωn in speed. The
+    defaults give ωn ≈ √(50 / 1e-3) ≈ 224 rad/s: the 3 rad/s disturbance is
+    quasi-static for it, so under the full disturbance (a = 50 m/s²) expect
+    v̂ errors up to ≈ √2·50/224 ≈ 0.32 m/s. A larger σa buys less lag for
+    more noise in v̂. The HGO has the same structure, with ωn ∝ 1/ε.
+    """
+    Ts = _finite("EKF sample time Ts", Ts)
+    if not Ts > 0:
+        raise ValueError(f"EKF sample time Ts must be > 0, got {Ts!r}")
+    R = np.diag(np.broadcast_to(np.asarray(meas_std, dtype=float), (3,)) ** 2)
+    sa = np.asarray(accel_std, dtype=float).copy()
+    if not (np.all(np.isfinite(R)) and np.all(np.diag(R) > 0)):
+        raise ValueError(f"meas_std must be finite and > 0, got {meas_std!r}")
+    if sa.shape != (2,) or not (np.all(np.isfinite(sa)) and np.all(sa >= 0)):
+        raise ValueError(f"accel_std must be finite and >= 0, got {accel_std!r}")
+    p0 = p0 or WMRParameters()
+    pdefault = p0.array
+    s0 = ekf_initial_state(xhat0, p0, P0)
+
+    def updfcn(t, s, u, prm):
+        p = params_array(prm, EKF_PREFIX, pdefault)
+        tau = np.ascontiguousarray(u[3:5], dtype=float)
+        kf = _WMRFilter(p, Ts)
+        kf.x, kf.P, kf.R = s[:5].copy(), s[5:].reshape(5, 5).copy(), R
+        kf.update(np.asarray(u[:3], dtype=float), HJacobian=lambda x: _H,
+                  Hx=lambda x: _H @ x, residual=_pose_residual)
+        kf.F = plant_step_jacobian(kf.x, tau, p, Ts)
+        kf.Q = ekf_process_noise(kf.F, sa, p, Ts)
+        kf.predict(u=tau)
+        P = 0.5 * (kf.P + kf.P.T)  # keep P symmetric against round-off drift
+        return np.concatenate([kf.x, P.ravel()])
+
+    def outfcn(t, s, u, prm):
+        v, w = wheel_to_body(s[3], s[4], params_array(prm, EKF_PREFIX, pdefault))
+        return np.array([s[0], s[1], s[2], v, w])
+
+    states = [f"xhat_{n}" for n in PLANT_STATES]
+    states += [f"P_{i}_{j}" for i in range(5) for j in range(5)]
+    sys = ct.nlsys(updfcn, outfcn, dt=Ts, name=name, inputs=list(ESTIMATOR_INPUTS),
+                   states=states, outputs=list(ESTIMATE_SIGNALS),
+                   params=p0.to_params(EKF_PREFIX))
+    sys.initial_state = s0
+    return sys
