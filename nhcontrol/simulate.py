@@ -26,6 +26,7 @@ from .blocks.disturbance import disturbance_source
 from .blocks.plant import wmr_plant
 from .blocks.references import get_path, reference_generator
 from .loop import closed_loop
+from .sampled import sampled
 from .scenarios import get_scenario
 from .systems.wmr import WMRParameters, body_to_wheel, wheel_to_body
 
@@ -76,8 +77,12 @@ def _pose(value, name):
 
 def build(reference="circle", controller="bsmc", estimator="state", uncertainty=0.2,
           disturbance=True, noise=0.0, x0=None, xhat0=None, seed=0, gains=None,
-          nominal=None, tau_max=None, eps=None) -> LoopSetup:
+          nominal=None, tau_max=None, eps=None, sample_time=None) -> LoopSetup:
     """Blocks and closed loop of a scenario; arguments as in :func:`simulate`."""
+    sample_time_given = sample_time is not None
+    sample_time = 1e-3 if sample_time is None else sample_time
+    if not (math.isfinite(sample_time) and sample_time > 0):
+        raise ValueError(f"sample_time must be a positive time, got {sample_time!r}")
     scenario = get_scenario(reference if isinstance(reference, str) else "circle")
     path = get_path(reference)
     nominal = nominal or WMRParameters()
@@ -122,7 +127,7 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
             raise ValueError("measurement noise needs an estimator (hgo or ekf); "
                              "the state estimator passes the true state through")
     else:
-        from .blocks.estimators import hgo_estimator, hgo_initial_state
+        from .blocks.estimators import ekf_estimator, hgo_estimator, hgo_initial_state
         from .blocks.sensors import sensor
         hat = _pose(scenario.xhat0 if xhat0 is None else xhat0, "xhat0")
         blocks["sensor"] = sensor(noise_std=noise, seed=seed)
@@ -134,21 +139,28 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
                                                 eps2=e, L_eta=sc.L_eta, p0=nominal)
             x_est0 = hgo_initial_state(hat, nominal)
         else:
-            raise ValueError("the EKF runs in the sampled-data loop: use "
-                             "nhcontrol.sampled_simulate(estimator='ekf')")
+            blocks["estimator"] = ekf_estimator(sample_time, p0=nominal, xhat0=hat,
+                                                meas_std=max(noise, 1e-3))
+            x_est0 = blocks["estimator"].initial_state
+    if estimator == "ekf" or sample_time_given:
+        # python-control interconnects only blocks of one time base: the
+        # sampled-data loop holds every input over Ts and integrates each
+        # continuous block's own dynamics by RK4 (nhcontrol.sampled)
+        blocks = {k: sampled(b, sample_time) for k, b in blocks.items()}
     loop = closed_loop(**blocks)
     wr0, wl0 = body_to_wheel(0.0, 0.0, true.array)
     x_init = np.concatenate(([*pose0, wr0, wl0], x_est0))
     settings = dict(reference=path.name, controller=controller, estimator=estimator,
                     uncertainty=uncertainty if not isinstance(uncertainty, WMRParameters) else None,
-                    disturbance=bool(disturbance), noise=noise, x0=list(pose0), seed=seed)
+                    disturbance=bool(disturbance), noise=noise, x0=list(pose0), seed=seed,
+                    sample_time=sample_time if loop.isdtime(strict=True) else None)
     return LoopSetup(loop, x_init, true, nominal, gains, settings)
 
 
 def simulate(reference="circle", controller="bsmc", estimator="state", uncertainty=0.2,
              disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
-             gains=None, nominal=None, tau_max=None, eps=None, dt=0.01, method="LSODA",
-             rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3):
+             gains=None, nominal=None, tau_max=None, eps=None, sample_time=None, dt=0.01,
+             method="LSODA", rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3):
     """Simulate the WMR in closed loop.
 
     Parameters
@@ -156,9 +168,10 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     reference : {"circle", "lemniscate", "posture"} or Path
         What to track; ``"posture"`` stabilizes the pose (0, 0, 0).
     controller : {"bsmc", "backstepping"}
-    estimator : {"state", "hgo"}
+    estimator : {"state", "hgo", "ekf"}
         ``"state"`` feeds the true state back; ``"hgo"`` the full-order
-        high-gain observer driven by the measured pose.
+        high-gain observer driven by the measured pose; ``"ekf"`` the
+        filterpy extended Kalman filter, in a sampled-data loop.
     uncertainty : float or WMRParameters
         True parameters = nominal × (1 + uncertainty) (the paper: ±0.2), or
         the true parameters themselves.
@@ -181,6 +194,10 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
         feedback (40 N·m for the posture; ``math.inf`` switches it off).
     eps : float, optional
         HGO ε (default the paper's 0.01).
+    sample_time : float, optional
+        Run the whole loop sampled at this period [s] (zero-order hold, RK4
+        on each block's own dynamics); the EKF always runs sampled, default
+        1 ms. Default: the continuous-time loop.
     dt : float
         Output sample time [s].
     method, rtol, atol, max_step
@@ -203,13 +220,15 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
         says when and in which state.
     """
     setup = build(reference, controller, estimator, uncertainty, disturbance, noise, x0,
-                  xhat0, seed, gains, nominal, tau_max, eps)
+                  xhat0, seed, gains, nominal, tau_max, eps, sample_time)
     t_final = (get_scenario(setup.settings["reference"]).t_final if t_final is None
                and setup.settings["reference"] in ("circle", "lemniscate", "posture")
                else t_final or 30.0)
     if not (math.isfinite(t_final) and t_final > 0):
         raise ValueError(f"t_final must be a finite positive time, got {t_final!r}")
     timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
+    if noise:
+        max_step = min(max_step, 1e-3)  # the sensor's noise is constant over 1 ms cells
     resp = run_loop(setup, timepts, method=method, rtol=rtol, atol=atol, max_step=max_step,
                     bound=bound)
     return resp
@@ -218,6 +237,8 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
 def run_loop(setup: LoopSetup, timepts, method="LSODA", rtol=1e-6, atol=1e-8, max_step=0.01,
              bound=1e3):
     """Integrate ``setup.loop``; watch for divergence; add true ``v, omega``."""
+    if setup.loop.isdtime(strict=True):
+        return _run_sampled(setup, timepts, bound)
     last = {"t": 0.0, "x": setup.x0}
 
     def escaped(t, x):  # terminal event: position leaves the box, or NaN
@@ -242,6 +263,25 @@ def run_loop(setup: LoopSetup, timepts, method="LSODA", rtol=1e-6, atol=1e-8, ma
     if not np.all(np.isfinite(resp.states)):
         k = np.argmax(~np.all(np.isfinite(resp.states), axis=0))
         raise SimulationError(f"NaN in the state at t = {resp.time[k]:.4g} s")
+    return _with_body_speeds(resp, setup)
+
+
+def _run_sampled(setup, timepts, bound):
+    """Step the sampled-data loop at its period; keep the samples on ``timepts``."""
+    Ts = setup.loop.dt
+    steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
+    with np.errstate(all="ignore"):
+        resp = ct.input_output_response(setup.loop, steps, 0, setup.x0)
+    bad = ~np.all(np.isfinite(resp.states), axis=0) | (
+        np.max(np.abs(resp.states[:2]), axis=0) > bound)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise SimulationError(f"run diverged at t = {steps[k]:.4g} s (NaN or position beyond "
+                              f"{bound:g} m); state {_describe(setup, resp.states[:, max(k - 1, 0)])}")
+    keep = np.searchsorted(steps, timepts - 0.5 * Ts)
+    resp = ct.TimeResponseData(steps[keep], resp.outputs[:, keep], resp.states[:, keep], None,
+                               issiso=False, output_labels=resp.output_labels,
+                               state_labels=resp.state_labels)
     return _with_body_speeds(resp, setup)
 
 

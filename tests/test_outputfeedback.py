@@ -60,3 +60,27 @@ def test_posture_output_feedback_long_run_finishes_and_stays_bounded():
     late = after(resp, 10)
     assert position_error(resp)[late].max() < 0.035
     assert np.abs(signal(resp, "theta")[late]).max() < 1e-3
+
+
+def test_ekf_swapped_in_tracks_with_noise():
+    """The EKF block in the sampled-data loop (1 ms), 1 mm / 1 mrad pose noise.
+
+    Measured: max position error after 5 s 1.4 cm, |v − v̂| ≤ 0.47 m/s."""
+    resp = simulate("circle", estimator="ekf", noise=1e-3, t_final=10)
+    assert resp.params["sample_time"] == 1e-3
+    late = after(resp, 5)
+    assert position_error(resp)[late].max() < 0.02
+    assert np.abs(signal(resp, "v") - signal(resp, "v_hat"))[late].max() < 0.7
+
+
+def test_sampled_loop_matches_continuous_loop():
+    """The same HGO loop sampled at 1 ms converges to the continuous one.
+
+    Measured gap: 1.7 cm during the peaking transient (the sampled observer
+    sees each measurement up to one sample late), 0.9 mm after 2 s, 6e-5 m
+    after 3 s."""
+    cont = simulate("circle", estimator="hgo", t_final=5, disturbance=False)
+    samp = simulate("circle", estimator="hgo", t_final=5, disturbance=False, sample_time=1e-3)
+    gap = np.hypot(signal(cont, "x") - signal(samp, "x"), signal(cont, "y") - signal(samp, "y"))
+    assert gap.max() < 0.03
+    assert gap[after(cont, 3)].max() < 1e-3
