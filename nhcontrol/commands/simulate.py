@@ -34,6 +34,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--eps", type=positive_float, default=None, help="HGO epsilon")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR")
+    p.add_argument("--animate", action="store_true",
+                   help="also write DIR/animation.gif, the robot following its reference")
     return p
 
 
@@ -51,8 +53,13 @@ def run(args) -> int:
     write_response_csv(resp, args.out / "trajectory.csv")
     write_json(summary, args.out / "summary.json")
     save_figure(plot_run(resp), args.out / "simulation.png")
+    written = "trajectory.csv, summary.json, simulation.png"
+    if getattr(args, "animate", False):
+        from ..animation import animate
+        animate(resp, args.out / "animation.gif")
+        written += ", animation.gif"
     m = summary["metrics"]
     print(f"{args.reference} / {args.controller} / {args.estimator}: max position error after "
           f"transient {m['max_position_error']:.4g} m, final {m['final_position_error']:.4g} m; "
-          f"wrote {args.out}/trajectory.csv, summary.json, simulation.png")
+          f"wrote {args.out}/{written}")
     return 0
