@@ -5,8 +5,9 @@ for an Uncertain Nonholonomic Systems with Application to a Mobile Robot",
 Sensors 2024, 24, 3616.
 """
 
+from .analysis import AnalysisConfig, analyze
 from .blocks import wmr_plant
 from .systems import WMRParameters
 
 __version__ = "0.1.0"
-__all__ = ["WMRParameters", "wmr_plant"]
+__all__ = ["WMRParameters", "wmr_plant", "AnalysisConfig", "analyze"]

@@ -1,0 +1,26 @@
+"""Linear analysis of the closed loops: HGO poles, Hurwitz checks, margins.
+
+* :mod:`~nhcontrol.analysis.frames` - the tracking-error coordinates that
+  make the circle's closed loop time-invariant;
+* :mod:`~nhcontrol.analysis.loops` - the loop in those coordinates, closed or
+  broken at the wheel torques or the auxiliary inputs; operating point;
+  linearization;
+* :mod:`~nhcontrol.analysis.observer` - the HGO's linearized error poles
+  against −Lη and the roots of s² + hi,1 s + hi,2 over εi;
+* :mod:`~nhcontrol.analysis.posture` - the heading subsystem and C2;
+* :mod:`~nhcontrol.analysis.margins` - gain, phase, stability and disk
+  margins, and their time-domain checks;
+* :mod:`~nhcontrol.analysis.report` - :func:`analyze` and
+  :func:`write_analysis` (``nhcontrol analyze``; keys in ``docs/analysis.md``).
+"""
+
+from .loops import AnalysisConfig, analysis_loop, close_loop, linearize, operating_point
+from .margins import mimo_disk_margin, siso_margins, stable_gain_interval
+from .observer import analytic_hgo_poles, eps_sweep, hgo_pole_check
+from .posture import heading_analysis
+from .report import Analysis, analyze, write_analysis
+
+__all__ = ["AnalysisConfig", "analysis_loop", "close_loop", "linearize", "operating_point",
+           "mimo_disk_margin", "siso_margins", "stable_gain_interval", "analytic_hgo_poles",
+           "eps_sweep", "hgo_pole_check", "heading_analysis", "Analysis", "analyze",
+           "write_analysis"]

@@ -1,0 +1,136 @@
+"""Linearized estimation-error dynamics of the high-gain observer (Eq. 72).
+
+The composite "plant → sensor → HGO", driven by external torques, is
+linearized with ``control.linearize`` at rest (τ = 0, wheels still, exact
+estimate ẑ = T(x), nominal plant = observer model). In the coordinates
+(δx, ε̃) with ε̃ = DT δx − δẑ - a *linear* change of variables, DT being
+the D matrix of ``control.linearize`` applied to a static block around the
+normal-form map - the composite matrix is block triangular: the lower-left
+block, the coupling from the plant to the estimation error, vanishes (it is
+reported as ``decoupling``), and the lower-right block is the
+estimation-error matrix, whose eigenvalues are compared with the analytic
+ones: −Lη and the roots of s² + hi,1 s + hi,2 divided by εi.
+
+At rest the error matrix is exactly block triangular (the only coupling,
+∂(ξ̂12 ξ̂21)/∂ξ̂12 = ξ21 in the η̂ row, points one way), so the match is to
+round-off, not an approximation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import control as ct
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..blocks.estimators import hgo_estimator
+from ..blocks.plant import PLANT_INPUTS, PLANT_STATES, wmr_plant
+from ..blocks.sensors import sensor
+from ..systems.wmr import WMRParameters, body_to_wheel, normal_form
+from .loops import linearize
+
+__all__ = ["hgo_error_matrix", "analytic_hgo_poles", "hgo_pole_check", "eps_sweep",
+           "match_poles", "REST_POSE", "DEFAULT_EPS_SWEEP"]
+
+#: Where the composite is linearized: a pose with ξ2,1 ≠ 0, so the one
+#: triangular coupling is really present. Any pose at rest gives the same poles.
+REST_POSE = (0.4, -0.3, 0.7)
+DEFAULT_EPS_SWEEP = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
+
+
+def _normal_form_block(p0: WMRParameters) -> ct.NonlinearIOSystem:
+    """Static block x ↦ T(x); its linearization's D is the Jacobian DT."""
+    p = p0.array
+    return ct.nlsys(None, lambda t, x, u, prm: normal_form(np.ascontiguousarray(u), p),
+                    inputs=list(PLANT_STATES), outputs=5, name="normal_form")
+
+
+def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None,
+                     pose: Sequence[float] = REST_POSE) -> tuple[np.ndarray, float]:
+    """Linearized estimation-error matrix of the HGO at rest, and the decoupling residual.
+
+    Parameters
+    ----------
+    gains : mapping
+        ``h11, h12, h21, h22, eps1, eps2, L_eta`` (validated by the HGO block).
+    p0 : WMRParameters, optional
+        Nominal model, used for both the plant and the observer.
+    pose : (x, y, theta)
+        Rest pose of the linearization.
+
+    Returns
+    -------
+    A_err : ndarray (5, 5)
+        d ε̃/dt = A_err ε̃, ε̃ = T(x) − ẑ.
+    decoupling : float
+        max |∂ε̃̇/∂δx| relative to max |A_err| (0: the error is autonomous).
+    """
+    p0 = p0 or WMRParameters()
+    hgo = hgo_estimator(**gains, p0=p0)
+    composite = ct.interconnect([wmr_plant(p0), sensor(), hgo], inplist=list(PLANT_INPUTS),
+                                outlist=list(hgo.output_labels), check_unused=False)
+    x_rest = np.array([*pose, *body_to_wheel(0.0, 0.0, p0.array)])
+    x0 = np.concatenate([x_rest, normal_form(x_rest, p0.array)])
+    A = linearize(composite, x0, np.zeros(len(PLANT_INPUTS))).A
+    DT = linearize(_normal_form_block(p0), [], x_rest).D
+    M = np.block([[np.eye(5), np.zeros((5, 5))], [DT, -np.eye(5)]])  # M⁻¹ = M
+    At = M @ A @ M
+    return At[5:, 5:], float(np.max(np.abs(At[5:, :5])) / np.max(np.abs(At[5:, 5:])))
+
+
+def analytic_hgo_poles(gains: Mapping[str, float]) -> np.ndarray:
+    """−Lη and the roots of s² + hi,1 s + hi,2, divided by εi (i = 1, 2)."""
+    poles = [-float(gains["L_eta"])]
+    for i in (1, 2):
+        poles += list(np.roots([1.0, gains[f"h{i}1"], gains[f"h{i}2"]]) / gains[f"eps{i}"])
+    return np.array(poles, dtype=complex)
+
+
+def match_poles(got: np.ndarray, expected: np.ndarray) -> tuple[np.ndarray, float]:
+    """Pair ``got`` with ``expected`` (min total distance); max relative error."""
+    got, expected = np.asarray(got, complex), np.asarray(expected, complex)
+    cost = np.abs(got[:, None] - expected[None, :])
+    rows, cols = linear_sum_assignment(cost)
+    order = np.empty_like(got)
+    order[cols] = got[rows]
+    rel = np.abs(order - expected) / np.maximum(np.abs(expected), 1e-300)
+    return order, float(rel.max())
+
+
+def hgo_pole_check(gains: Mapping[str, float], p0: WMRParameters | None = None,
+                   pose: Sequence[float] = REST_POSE) -> dict:
+    """Linearized HGO error poles vs the analytic ones, and the Hurwitz verdict.
+
+    Returns
+    -------
+    dict
+        ``poles`` (computed, in the order of ``analytic``), ``analytic``,
+        ``max_relative_error``, ``hurwitz``, ``margin_to_axis`` (−max Re,
+        rad/s: > 0 iff Hurwitz), ``decoupling``, ``gains``, ``pose``.
+    """
+    A_err, decoupling = hgo_error_matrix(gains, p0, pose)
+    expected = analytic_hgo_poles(gains)
+    got, rel = match_poles(np.linalg.eigvals(A_err), expected)
+    top = float(np.max(got.real))
+    return {"poles": got, "analytic": expected, "max_relative_error": rel,
+            "hurwitz": bool(top < 0), "margin_to_axis": -top, "decoupling": decoupling,
+            "gains": dict(gains), "pose": list(pose)}
+
+
+def eps_sweep(gains: Mapping[str, float], eps_values: Sequence[float] = DEFAULT_EPS_SWEEP,
+              p0: WMRParameters | None = None) -> list[dict]:
+    """:func:`hgo_pole_check` for ε1 = ε2 = ε over ``eps_values``.
+
+    Each entry adds ``eps`` and ``scaled_poles``: ε times the four ξ̂ poles,
+    which stay at the roots of s² + hi,1 s + hi,2 (the 1/ε scaling); the
+    η̂ pole −Lη does not scale.
+    """
+    out = []
+    for eps in eps_values:
+        if not (math.isfinite(eps) and eps > 0):
+            raise ValueError(f"HGO eps must be a finite number > 0, got {eps!r}")
+        check = hgo_pole_check({**gains, "eps1": eps, "eps2": eps}, p0)
+        out.append({"eps": float(eps), **check, "scaled_poles": eps * check["poles"][1:]})
+    return out

@@ -1,0 +1,277 @@
+"""``analyze()``: every check of the analysis in one JSON-ready report.
+
+Keys are documented in ``docs/analysis.md``. Complex numbers are written as
+``[re, im]`` pairs; infinite margins as ``null`` (strict JSON, see
+:func:`nhcontrol.io.write_json`) with the ``*_db`` companions saying which
+way they are infinite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Sequence
+
+import control as ct
+import numpy as np
+
+from .loops import (BREAKS, AnalysisConfig, analysis_loop, close_loop, linearize,
+                    operating_point, rescaled_loop)
+from .margins import (frequency_grid, gain_margin_check, is_hurwitz, mimo_disk_margin,
+                      nyquist_count, siso_margins, stable_gain_interval)
+from .observer import DEFAULT_EPS_SWEEP, eps_sweep, hgo_pole_check
+from .posture import heading_analysis, heading_loop
+
+__all__ = ["Analysis", "analyze", "write_analysis", "closed_loop_poles", "break_margins",
+           "CHANNEL_NAMES"]
+
+#: Human names of the channels of each loop point.
+CHANNEL_NAMES = {"torque": ("tau_r", "tau_l"), "aux": ("u1", "u2")}
+
+
+@dataclass
+class Analysis:
+    """A finished analysis: the JSON report and the linear loops behind the figures."""
+
+    config: AnalysisConfig
+    report: dict
+    loops: dict = field(default_factory=dict)  # (estimator, brk, channel) -> SISO L
+
+
+def pairs(z) -> list:
+    """Complex array → ``[[re, im], …]``."""
+    return [[float(np.real(v)), float(np.imag(v))] for v in np.atleast_1d(z)]
+
+
+def _jsonable(obj):
+    """Complex arrays to [re, im] pairs, recursively; everything else unchanged."""
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray) and np.iscomplexobj(obj):
+        return pairs(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (complex, np.complexfloating)):
+        return [float(obj.real), float(obj.imag)]
+    return obj
+
+
+def closed_loop_poles(cfg: AnalysisConfig) -> tuple[dict, np.ndarray]:
+    """Operating point, poles and Hurwitz verdict of the closed error loop.
+
+    Returns the report section and the operating-point state.
+    """
+    loop = analysis_loop(cfg)
+    op = operating_point(loop, cfg)
+    A = linearize(loop, op.states, []).A
+    ev = np.linalg.eigvals(A).astype(complex)  # complex always: [re, im] pairs in JSON
+    ev = ev[np.argsort(-ev.real)]
+    ok, top = is_hurwitz(A)
+    section = {
+        "estimator": cfg.estimator,
+        "operating_point": {
+            "found_by": op.found_by, "states": dict(zip(loop.state_labels, op.states)),
+            "distance_from_origin": op.distance, "residual": op.residual,
+            "newton_step": op.newton_step, "boundary_layer": op.boundary_layer,
+            "inside_boundary_layers": bool(max(op.boundary_layer.values()) < 1),
+            "time_invariance_residual": op.time_invariance},
+        "poles": ev, "hurwitz": ok, "max_real": top, "margin_to_axis": -top,
+    }
+    return section, op.states
+
+
+def _separation(cfg: AnalysisConfig, hgo_poles: np.ndarray) -> float:
+    """Distance of the HGO loop's poles from state-feedback ∪ observer poles.
+
+    Zero (to round-off) with the nominal plant: the linearized HGO is an
+    exact copy of the linearized plant plus output injection, so the
+    separation principle holds for the linearization.
+    """
+    from .observer import match_poles
+    sf, _ = closed_loop_poles(replace(cfg, estimator="state"))
+    loop = analysis_loop(cfg)
+    A = linearize(loop, np.zeros(loop.nstates), []).A
+    n = 5
+    M = np.block([[np.eye(n), np.zeros((n, n))], [np.eye(n), -np.eye(n)]])  # ê → e − ê
+    obs = np.linalg.eigvals((M @ A @ M)[n:, n:])
+    union = np.concatenate([sf["poles"], obs])
+    _, rel = match_poles(hgo_poles, union)
+    return rel
+
+
+def break_margins(cfg: AnalysisConfig, brk: str, x_op: np.ndarray,
+                  omega: np.ndarray | None = None, rel: float = 0.02,
+                  loops: dict | None = None) -> dict:
+    """Margins of the loop broken at ``brk``: each channel, then the MIMO loop.
+
+    Each channel is broken alone (the other closed inside the nonlinear loop);
+    its margins are checked in the time domain twice: the stable gain
+    interval from the eigenvalues of the re-closed linearization, and the
+    nonlinear loop re-closed with the gain scaled by the margin × (1 ∓ rel).
+    """
+    omega = frequency_grid() if omega is None else omega
+    channels = []
+    for j, name in enumerate(CHANNEL_NAMES[brk]):
+        bl = analysis_loop(cfg, brk, (j,))
+        G = linearize(bl, x_op, bl.output(0.0, x_op, np.zeros(1)))
+        L = -G
+        if loops is not None:
+            loops[(cfg.estimator, brk, name)] = L
+        m = siso_margins(L, omega)
+        checks = {}
+        for side in ("upper", "lower"):
+            gm = m[f"gain_margin_{side}"]
+            checks[side] = gain_margin_check(
+                lambda k: rescaled_loop(cfg, brk, (j,), k, x_op).A, gm, rel)
+        m["time_domain"] = {"stable_gain_interval": list(stable_gain_interval(G)), **checks}
+        m["nyquist"] = nyquist_count(L, omega)
+        channels.append({"channel": name, "break_input": BREAKS[brk][0][j], **m})
+    bl = analysis_loop(cfg, brk)
+    G = linearize(bl, x_op, bl.output(0.0, x_op, np.zeros(2)))
+    mimo = {"disk": mimo_disk_margin(-G, omega),
+            "simultaneous_gain_interval": list(stable_gain_interval(G)),
+            "open_loop_poles": np.linalg.eigvals(G.A).astype(complex),
+            "closed_loop_poles": np.linalg.eigvals(close_loop(G)).astype(complex)}
+    return {"channels": channels, "mimo": mimo}
+
+
+def _summary(margins: dict) -> dict:
+    """The headline numbers of :func:`break_margins`, per channel."""
+    out = {}
+    for brk, sec in margins.items():
+        for ch in sec["channels"]:
+            out[f"{brk}.{ch['channel']}"] = {
+                k: ch[k] for k in ("gain_margin_upper", "gain_margin_upper_db",
+                                   "gain_margin_lower", "phase_margin", "stability_margin")}
+            out[f"{brk}.{ch['channel']}"]["disk_alpha"] = ch["disk"]["alpha"]
+        out[f"{brk}.mimo_disk_alpha"] = sec["mimo"]["disk"]["alpha"]
+    return out
+
+
+def _eps_margin_sweep(cfg: AnalysisConfig, eps_values, omega) -> list[dict]:
+    """Closed-loop Hurwitz and torque-break margins of the HGO loop versus ε."""
+    rows = []
+    for eps in eps_values:
+        c = replace(cfg, estimator="hgo", eps=float(eps))
+        sec, x_op = closed_loop_poles(c)
+        row = {"eps": float(eps), "hurwitz": sec["hurwitz"], "max_real": sec["max_real"]}
+        if sec["hurwitz"]:
+            for j, name in enumerate(CHANNEL_NAMES["torque"]):
+                bl = analysis_loop(c, "torque", (j,))
+                m = siso_margins(-linearize(bl, x_op, bl.output(0.0, x_op, np.zeros(1))), omega)
+                row[name] = {k: m[k] for k in ("gain_margin_upper", "gain_margin_upper_db",
+                                               "phase_margin", "stability_margin")}
+                row[name]["disk_alpha"] = m["disk"]["alpha"]
+            bl = analysis_loop(c, "torque")
+            G = linearize(bl, x_op, bl.output(0.0, x_op, np.zeros(2)))
+            row["mimo_disk_alpha"] = mimo_disk_margin(-G, omega)["alpha"]
+        rows.append(row)
+    return rows
+
+
+def _settings(cfg: AnalysisConfig) -> dict:
+    return {"scenario": cfg.scenario, "reference": cfg.path.name, "estimator": cfg.estimator,
+            "eps": cfg.hgo_gains["eps1"] if cfg.eps is None else cfg.eps,
+            "uncertainty": cfg.uncertainty, "disturbance": False,
+            "gains": asdict(cfg.bsmc_gains), "observer": cfg.hgo_gains,
+            "true_params": asdict(cfg.true_params), "nominal_params": asdict(cfg.nominal),
+            "python_control": ct.__version__}
+
+
+def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP,
+            omega: np.ndarray | None = None) -> Analysis:
+    """Run the whole analysis of ``cfg``.
+
+    Parameters
+    ----------
+    cfg : AnalysisConfig
+    eps_values : sequence of float
+        ε grid of the HGO sweeps (observer poles; HGO-loop margins).
+    omega : array, optional
+        Frequency grid [rad/s] (default :func:`~nhcontrol.analysis.margins.frequency_grid`).
+
+    Returns
+    -------
+    Analysis
+        ``report`` has ``settings``, ``observer`` and, for ``tracking``,
+        ``closed_loop``, ``eps_sweep``, ``margins`` and ``comparison``
+        (``margins`` is None, with ``margins_skipped`` saying why, when
+        the loop is not Hurwitz); for ``posture``, ``heading``.
+    """
+    omega = frequency_grid() if omega is None else omega
+    eps_values = sorted({*map(float, eps_values), float(cfg.hgo_gains["eps1"])})
+    hg = cfg.hgo_gains
+    report = {"settings": _settings(cfg),
+              "observer": {**hgo_pole_check(hg, cfg.nominal),
+                           "eps_sweep": eps_sweep(hg, eps_values, cfg.nominal)}}
+    loops: dict = {}
+    if cfg.scenario == "posture":
+        report["heading"] = heading_analysis(cfg)
+        loops[(cfg.estimator, "aux", "u1")] = heading_loop(cfg)
+        return Analysis(cfg, _jsonable(report), loops)
+
+    section, x_op = closed_loop_poles(cfg)
+    if cfg.estimator == "hgo" and cfg.uncertainty == 0:
+        section["separation_residual"] = _separation(cfg, section["poles"])
+    report["closed_loop"] = section
+    report["eps_sweep"] = _eps_margin_sweep(cfg, eps_values, omega)
+    if not section["hurwitz"]:
+        # margins of an unstable loop mean nothing; say so rather than fail
+        report["margins"] = None
+        report["margins_skipped"] = (f"the linearized loop is not Hurwitz (max Re = "
+                                     f"{section['max_real']:.4g})")
+        return Analysis(cfg, _jsonable(report), loops)
+    report["margins"] = {brk: break_margins(cfg, brk, x_op, omega, loops=loops)
+                         for brk in BREAKS}
+    other = replace(cfg, estimator="hgo" if cfg.estimator == "state" else "state")
+    o_section, o_x = closed_loop_poles(other)
+    report["comparison"] = {cfg.estimator: _summary(report["margins"]),
+                            f"{other.estimator}_closed_loop_poles": o_section["poles"],
+                            f"{other.estimator}_hurwitz": o_section["hurwitz"]}
+    if o_section["hurwitz"]:
+        o_margins = {brk: break_margins(other, brk, o_x, omega, loops=loops) for brk in BREAKS}
+        report["comparison"][other.estimator] = _summary(o_margins)
+    return Analysis(cfg, _jsonable(report), loops)
+
+
+def other_ok(report: dict, est: str) -> bool:
+    """Both loops Hurwitz, so both have margins to plot side by side."""
+    other = "hgo" if est == "state" else "state"
+    return bool(report.get("comparison", {}).get(f"{other}_hurwitz"))
+
+
+def write_analysis(analysis: Analysis, out) -> list:
+    """Write ``out/analysis.json`` and the figures; return the paths written.
+
+    Figures: ``hgo_poles.png`` always; for tracking ``closed_loop_poles.png``
+    and, when both loops are Hurwitz, ``bode_torque.png``, ``bode_aux.png``,
+    ``nyquist_torque.png``, ``nyquist_aux.png``, ``margins_vs_eps.png``; for
+    posture ``heading_poles.png``, ``bode_heading.png``, ``nyquist_heading.png``.
+    """
+    from pathlib import Path
+
+    from ..io import save_figure, write_json
+    from . import plots
+    out = Path(out)
+    r, est = analysis.report, analysis.config.estimator
+    figs = {"hgo_poles.png": lambda: plots.plot_hgo_poles(r["observer"])}
+    if "heading" in r:
+        figs["heading_poles.png"] = lambda: plots.plot_heading(r["heading"])
+        figs["bode_heading.png"] = lambda: plots.plot_bode(analysis.loops, "aux", ["u1"])
+        figs["nyquist_heading.png"] = lambda: plots.plot_nyquist(analysis.loops, "aux", ["u1"], est)
+    else:
+        other = "hgo" if est == "state" else "state"
+        figs["closed_loop_poles.png"] = lambda: plots.plot_closed_loop_poles(
+            r["closed_loop"], r.get("comparison", {}).get(f"{other}_closed_loop_poles", []),
+            other)
+    if r.get("margins") and other_ok(r, est):  # tracking, both loops Hurwitz
+        for brk, chans in CHANNEL_NAMES.items():
+            figs[f"bode_{brk}.png"] = lambda b=brk, c=chans: plots.plot_bode(analysis.loops, b, c)
+            figs[f"nyquist_{brk}.png"] = lambda b=brk, c=chans: plots.plot_nyquist(
+                analysis.loops, b, c, est)
+        figs["margins_vs_eps.png"] = lambda: plots.plot_margins_vs_eps(
+            r["eps_sweep"], r["comparison"]["state"])
+    written = [write_json(r, out / "analysis.json")]
+    written += [save_figure(make(), out / name) for name, make in figs.items()]
+    return written

@@ -1,0 +1,98 @@
+"""``nhcontrol analyze``: HGO poles, Hurwitz checks and margins to JSON and PNG."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def name_value(text: str) -> tuple[str, float]:
+    """Parse ``NAME=VALUE`` (a gain override)."""
+    name, sep, value = text.partition("=")
+    try:
+        if not (sep and name.strip()):
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected NAME=VALUE with a number, e.g. k1=3.5, got {text!r}") from None
+
+
+def float_list(text: str) -> list[float]:
+    """Parse ``E1,E2,...``."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected numbers separated by commas, got {text!r}") from None
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    from ..cli import finite_float, positive_float
+    p = sub.add_parser(
+        "analyze", help="linearized HGO poles, closed-loop Hurwitz checks and margins",
+        description="Linearize the closed loop in tracking-error coordinates (the circle; "
+                    "posture: the heading subsystem) and write DIR/analysis.json (poles, "
+                    "Hurwitz verdicts, gain/phase/stability/disk margins; keys in "
+                    "docs/analysis.md) and PNG figures.")
+    p.add_argument("--scenario", default="tracking", choices=["tracking", "posture"])
+    p.add_argument("--estimator", default="hgo", choices=["state", "hgo"],
+                   help="loop to analyse (default hgo; the other one is computed for "
+                        "comparison)")
+    p.add_argument("--eps", type=positive_float, default=None,
+                   help="HGO epsilon (default: the scenario's 0.01)")
+    p.add_argument("--uncertainty", type=finite_float, default=0.0, metavar="F",
+                   help="true parameters = nominal x (1 + F) (default 0: the operating "
+                        "point is the origin)")
+    p.add_argument("--gain", type=name_value, action="append", default=[], metavar="NAME=V",
+                   help="override a BSMC gain (k1, k3, k4, a1, a2, gamma1, gamma2, mu1, mu2, "
+                        "delta, tau_max); repeatable")
+    p.add_argument("--observer", type=name_value, action="append", default=[],
+                   metavar="NAME=V", help="override an HGO gain (h11, h12, h21, h22, eps1, "
+                                          "eps2, L_eta); repeatable")
+    p.add_argument("--eps-sweep", type=float_list, default=None, metavar="E1,E2,...",
+                   help="epsilon grid of the sweeps (default 0.001,...,0.1)")
+    p.add_argument("--out", type=Path, default=Path("out/analyze"), metavar="DIR")
+    return p
+
+
+def _fmt(x, unit=""):
+    return "inf" if x is None else f"{x:.4g}{unit}"
+
+
+def summary_line(report: dict) -> str:
+    """One line with the verdicts and the headline margins."""
+    s = report["settings"]
+    obs = report["observer"]
+    parts = [f"{s['scenario']} / {s['estimator']}",
+             f"HGO error poles {'Hurwitz' if obs['hurwitz'] else 'NOT Hurwitz'} "
+             f"(margin {obs['margin_to_axis']:.4g} rad/s)"]
+    if "heading" in report:
+        h = report["heading"]
+        parts.append(f"heading poles {', '.join(f'{p[0]:.4g}' for p in h['poles'][:2])}; "
+                     f"C2 {'holds' if h['c2']['holds'] else 'FAILS'} "
+                     f"(K2^2-4K1 = {h['c2']['margin_linearized']:.4g})")
+    else:
+        cl = report["closed_loop"]
+        parts.append(f"closed loop {'Hurwitz' if cl['hurwitz'] else 'NOT Hurwitz'} "
+                     f"(max Re {cl['max_real']:.4g})")
+        if report.get("margins"):
+            ch = report["margins"]["torque"]["channels"]
+            parts.append("torque GM " + ", ".join(
+                f"{c['channel']} {_fmt(c['gain_margin_upper_db'], ' dB')}" for c in ch)
+                + ", PM " + ", ".join(f"{_fmt(c['phase_margin'], ' deg')}" for c in ch)
+                + f", MIMO disk alpha {report['margins']['torque']['mimo']['disk']['alpha']:.4g}")
+    return "; ".join(parts)
+
+
+def run(args) -> int:
+    from ..analysis import AnalysisConfig, analyze, write_analysis
+    from ..analysis.observer import DEFAULT_EPS_SWEEP
+    cfg = AnalysisConfig(scenario=args.scenario, estimator=args.estimator, eps=args.eps,
+                         uncertainty=args.uncertainty, gains=dict(args.gain),
+                         observer=dict(args.observer))
+    analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP)
+    written = write_analysis(analysis, args.out)
+    print(f"{summary_line(analysis.report)}; wrote {args.out}/"
+          + ", ".join(p.name for p in written))
+    return 0
