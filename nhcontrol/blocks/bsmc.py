@@ -51,13 +51,12 @@ import numpy as np
 
 from ..systems.wmr import WMRParameters, linearizing_torque, params_array
 from .references import REF_SIGNALS
-from ..kernel import kernel
+from ..kernel import kernel, wrap_angle
+from .signals import ESTIMATE_SIGNALS
 
 __all__ = ["BSMCGains", "bsmc_controller", "bsmc_law", "bsmc_terms", "ESTIMATE_SIGNALS",
            "TERM_NAMES", "wrap_angle", "check_c1", "c2_margin"]
 
-#: What every controller reads from the estimator.
-ESTIMATE_SIGNALS = ("x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat")
 #: Intermediate quantities returned by :func:`bsmc_terms`, in order.
 TERM_NAMES = ("s1", "z", "s2", "D", "phi2", "dphi2", "phi3", "dphi3", "u1", "u2", "c1_margin")
 
@@ -134,12 +133,6 @@ class BSMCGains:
 
 
 GAIN_NAMES = tuple(f.name for f in fields(BSMCGains))
-
-
-@kernel
-def wrap_angle(a):
-    """Wrap an angle to [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @kernel

@@ -28,7 +28,7 @@ import control as ct
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from ..kernel import kernel
+from ..kernel import kernel, wrap_angle
 from ..systems.wmr import (
     WMRParameters,
     nf_rhs,
@@ -39,6 +39,7 @@ from ..systems.wmr import (
     wheel_to_body,
 )
 from .plant import PLANT_STATES
+from .signals import ESTIMATE_SIGNALS, MEAS_SIGNALS
 
 __all__ = [
     "ESTIMATE_SIGNALS",
@@ -66,8 +67,6 @@ __all__ = [
     "wrap_angle",
 ]
 
-ESTIMATE_SIGNALS = ("x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat")
-MEAS_SIGNALS = ("x_meas", "y_meas", "theta_meas")
 ESTIMATOR_INPUTS = MEAS_SIGNALS + ("tau_r", "tau_l")
 HGO_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
 HGO_GAIN_NAMES = ("h11", "h12", "h21", "h22", "eps1", "eps2", "L_eta")
@@ -199,12 +198,6 @@ def ekf_process_noise(F, accel_std, p, dt):
     G = G @ W
     S = np.diag(accel_std * accel_std)
     return G @ S @ G.T
-
-
-@kernel
-def wrap_angle(a):
-    """Angle wrapped to (−π, π]."""
-    return a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
 
 
 # --------------------------------------------------------------------------
