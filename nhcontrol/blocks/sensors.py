@@ -8,10 +8,12 @@ from typing import Sequence
 import control as ct
 import numpy as np
 
+from .signals import MEAS_SIGNALS
+
 __all__ = ["sensor", "SENSOR_INPUTS", "SENSOR_OUTPUTS", "NoiseSequence"]
 
 SENSOR_INPUTS = ("x", "y", "theta")
-SENSOR_OUTPUTS = ("x_meas", "y_meas", "theta_meas")
+SENSOR_OUTPUTS = MEAS_SIGNALS
 
 
 class NoiseSequence:
