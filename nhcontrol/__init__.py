@@ -7,7 +7,8 @@ Sensors 2024, 24, 3616.
 
 from .analysis import AnalysisConfig, analyze
 from .blocks import wmr_plant
+from .montecarlo import MonteCarloResult, montecarlo
 from .systems import WMRParameters
 
 __version__ = "0.1.0"
-__all__ = ["WMRParameters", "wmr_plant", "AnalysisConfig", "analyze"]
+__all__ = ["WMRParameters", "wmr_plant", "montecarlo", "MonteCarloResult", "AnalysisConfig", "analyze"]

@@ -201,7 +201,8 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     dt : float
         Output sample time [s].
     method, rtol, atol, max_step
-        Passed to ``scipy.integrate.solve_ivp``.
+        Passed to ``scipy.integrate.solve_ivp``; ``method="fast"`` runs the
+        same loop compiled (:mod:`nhcontrol.fast`, BDF, same tolerances).
     bound : float
         The run stops with :class:`SimulationError` when the position leaves
         the box |x|, |y| < ``bound`` m.
@@ -237,6 +238,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
 def run_loop(setup: LoopSetup, timepts, method="LSODA", rtol=1e-6, atol=1e-8, max_step=0.01,
              bound=1e3):
     """Integrate ``setup.loop``; watch for divergence; add true ``v, omega``."""
+    if method == "fast":  # the compiled loop (continuous time only)
+        from .fast import run_fast
+        return run_fast(setup, timepts, rtol=rtol, atol=atol, max_step=max_step, bound=bound)
     if setup.loop.isdtime(strict=True):
         return _run_sampled(setup, timepts, bound)
     last = {"t": 0.0, "x": setup.x0}

@@ -1,0 +1,63 @@
+"""``nhcontrol montecarlo``: robustness over random parameters, on the fast path."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    from ..cli import finite_float, positive_float
+    p = sub.add_parser(
+        "montecarlo", help="Monte Carlo robustness study (fast compiled path)",
+        description="Draw each true physical parameter uniformly within +-F of nominal and the "
+                    "disturbance phase uniformly, simulate every draw on the compiled fast "
+                    "path and write DIR/draws.csv, DIR/summary.json and PNG envelopes.")
+    p.add_argument("--n", type=int, default=100, metavar="N", help="number of draws (default 100)")
+    p.add_argument("--uncertainty", type=finite_float, default=0.2, metavar="F",
+                   help="relative half-width of the parameter draws, 0 <= F < 1 (default 0.2)")
+    p.add_argument("--reference", default="circle",
+                   help="circle, lemniscate or posture (default circle)")
+    p.add_argument("--estimator", default="hgo", help="hgo or state (default hgo)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--t-final", type=positive_float, default=None, metavar="T",
+                   help="horizon [s] (default: the scenario's)")
+    p.add_argument("--chunk-size", type=int, default=None, metavar="K", help="draws per task")
+    p.add_argument("--workers", type=int, default=None,
+                   help="threads of the local executor (default: CPU count)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a dask.distributed cluster (e.g. tcp://host:8786); "
+                        "needs the 'dist' extra")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    p.add_argument("--out", type=Path, default=Path("out/montecarlo"), metavar="DIR")
+    p.set_defaults(progress=None)
+    return p
+
+
+def run(args) -> int:
+    from ..montecarlo import montecarlo
+    client = _client(args.scheduler) if args.scheduler else None
+    try:
+        res = montecarlo(args.n, args.uncertainty, args.reference, args.estimator, args.seed,
+                         executor=client.get_executor() if client else None,
+                         chunk_size=args.chunk_size, t_final=args.t_final,
+                         workers=args.workers, progress=args.progress, out=args.out)
+    finally:
+        if client is not None:
+            client.close()
+    s = res.summary
+    fin = s["percentiles"].get("final_position_error", {})
+    print(f"{s['n_draws']} draws ({s['n_diverged']} diverged) in {s['wall_time_s']:.1f} s "
+          f"({s['draws_per_s']:.1f} draws/s); final position error median "
+          f"{fin.get('p50', float('nan')):.3g} m, 95th percentile {fin.get('p95', float('nan')):.3g} m; "
+          f"wrote {args.out}/draws.csv, summary.json, envelope_*.png, final_error_hist.png")
+    return 0
+
+
+def _client(address):
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ValueError("--scheduler needs dask.distributed: pip install 'nhcontrol[dist]'") from None
+    return Client(address)

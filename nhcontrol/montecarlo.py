@@ -1,0 +1,400 @@
+"""Monte Carlo robustness: random true parameters and disturbance phase on the fast path.
+
+Draw ``i`` of a study with seed ``s`` uses its own random stream,
+``SeedSequence(s, spawn_key=(i,))`` (what ``SeedSequence(s).spawn(n)[i]``
+gives): each true physical parameter uniform within ±F of nominal
+(:meth:`WMRParameters.sample`), then the disturbance phase uniform in
+[0, 2π). A draw's numbers depend on (seed, i) only, and every draw runs the
+same compiled code from the same inputs, so the table does not depend on
+how the draws are chunked or which executor runs them: on one machine it is
+bit-for-bit the same. Another CPU may round differently in the last bit,
+which the adaptive integrator turns into differences at the level of its
+tolerance, not more: the loop is contracting.
+
+Draws run in chunks (``chunk_size`` draws per task) on any
+``concurrent.futures.Executor``: by default a thread pool with one thread per
+core (the compiled integrator releases the GIL), or a process pool, or
+dask.distributed's ``Client.get_executor()``. A task carries plain arrays
+(:class:`~nhcontrol.fast.FastLoop`), so it pickles to worker processes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import Executor, ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from .blocks.references import PRESETS
+from .fast import SIGNALS, FAST_CONTROLLERS, FAST_ESTIMATORS, FastLoop, fast_loop, integrate, signals
+from .metrics import metrics
+from .systems.wmr import PARAMETER_NAMES, WMRParameters, wheel_to_body
+
+__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "run_chunk", "PERCENTILES"]
+
+#: Percentiles reported in the summary.
+PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
+#: Columns of a draw's inputs, first in the table.
+DRAW_COLUMNS = ("draw",) + PARAMETER_NAMES + ("dist_phase",)
+#: Outcome columns: 1 if the run left the box / failed, time it stopped, solver work.
+STATUS_COLUMNS = ("diverged", "t_stop", "nfev")
+
+
+def draw_parameters(seed: int, index: int, uncertainty: float,
+                    nominal: WMRParameters | None = None) -> tuple[np.ndarray, float]:
+    """True parameters ``[r, m, L, d, I]`` and disturbance phase of draw ``index``."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    true = (nominal or WMRParameters()).sample(rng, uncertainty)
+    return true.array, float(rng.uniform(0.0, 2.0 * math.pi))
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """Everything a worker needs for a run of draws (plain, picklable values)."""
+
+    base: FastLoop
+    indices: np.ndarray
+    plants: np.ndarray
+    phases: np.ndarray
+    timepts: np.ndarray
+    tolerances: tuple
+    transient: float
+    trace_stride: int
+
+
+@dataclass
+class ChunkResult:
+    """Per draw of a chunk: table row values and traces on the coarse grid."""
+
+    indices: np.ndarray
+    rows: list
+    traces: np.ndarray  # (draws, 4 signals, coarse times): x, y, position error, heading error
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _one_draw(task: ChunkTask, plant: np.ndarray, phase: float):
+    """Simulate one draw; metrics (nhcontrol.metrics on the fast response) and traces."""
+    fl = task.base.with_draw(plant, phase)
+    rtol, atol, max_step, bound = task.tolerances
+    states, status, t_stop, counts = integrate(fl, task.timepts, rtol, atol, max_step, bound)
+    row = {"diverged": float(status != 0), "t_stop": float(t_stop), "nfev": float(counts[0])}
+    sig = signals(fl, task.timepts, states)
+    idx = {name: k for k, name in enumerate(SIGNALS)}
+    v, w = wheel_to_body(sig[idx["omega_r"]], sig[idx["omega_l"]], fl.plant)
+    if status == 0:
+        resp = SimpleNamespace(time=task.timepts, output_labels=[*SIGNALS, "v", "omega"],
+                               outputs=np.vstack([sig, v, w]))
+        row.update(metrics(resp, transient=task.transient))
+    err = np.hypot(sig[idx["x"]] - sig[idx["x_ref"]], sig[idx["y"]] - sig[idx["y_ref"]])
+    head = np.abs(_wrap(sig[idx["theta"]] - sig[idx["theta_ref"]]))
+    coarse = slice(None, None, task.trace_stride)
+    traces = np.vstack([sig[idx["x"]][coarse], sig[idx["y"]][coarse], err[coarse], head[coarse]])
+    return row, traces
+
+
+def run_chunk(task: ChunkTask) -> ChunkResult:
+    """Run the draws of one chunk (the unit of work an executor receives)."""
+    rows, traces = [], []
+    for plant, phase in zip(task.plants, task.phases):
+        row, tr = _one_draw(task, plant, phase)
+        rows.append(row)
+        traces.append(tr)
+    return ChunkResult(task.indices, rows, np.array(traces))
+
+
+@dataclass
+class MonteCarloResult:
+    """The outcome of :func:`montecarlo`.
+
+    Attributes
+    ----------
+    table : dict of str to array
+        One entry per draw: ``draw``, the true ``r, m, L, d, I``,
+        ``dist_phase``, ``diverged``, ``t_stop``, ``nfev`` and the metrics of
+        :func:`nhcontrol.metrics.metrics` (NaN for a diverged draw).
+    summary : dict
+        Settings, counts, timing and the :data:`PERCENTILES` of every column.
+    trace_time : array
+        Coarse time grid of the traces.
+    traces : array (n, 4, len(trace_time))
+        Per draw: x, y, position error, heading error.
+    reference : array (2, len(trace_time))
+        The reference path on the coarse grid.
+    """
+
+    table: dict
+    summary: dict
+    trace_time: np.ndarray
+    traces: np.ndarray
+    reference: np.ndarray = field(repr=False)
+
+    def write(self, out) -> list[Path]:
+        """Write ``draws.csv``, ``summary.json`` and the PNGs into ``out``; returns the paths."""
+        from .io import save_figure, write_csv, write_json
+        out = Path(out)
+        written = [write_csv(out / "draws.csv", self.table, fmt="%.17g"),
+                   write_json(self.summary, out / "summary.json")]
+        for name, fig in _figures(self).items():
+            written.append(save_figure(fig, out / name))
+        return written
+
+
+def _validate(n, uncertainty, reference, estimator, controller, seed, chunk_size, executor):
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
+        raise ValueError(f"n (number of draws) must be a positive integer, got {n!r}")
+    if not (isinstance(uncertainty, (int, float)) and math.isfinite(uncertainty)
+            and 0 <= uncertainty < 1):
+        raise ValueError(f"uncertainty must be a relative half-width in [0, 1), got {uncertainty!r}")
+    if reference not in PRESETS:
+        raise ValueError(f"unknown reference {reference!r}; choose one of {', '.join(PRESETS)}")
+    if estimator not in FAST_ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r} for the Monte Carlo (fast path); "
+                         f"choose one of {', '.join(FAST_ESTIMATORS)}")
+    if controller not in FAST_CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r} for the Monte Carlo (fast path); "
+                         f"choose one of {', '.join(FAST_CONTROLLERS)}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if chunk_size is not None and (isinstance(chunk_size, bool) or
+                                   not isinstance(chunk_size, (int, np.integer)) or chunk_size <= 0):
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise ValueError(f"executor must be a concurrent.futures.Executor, got {executor!r}")
+
+
+def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
+               estimator: str = "hgo", seed: int = 0, executor: Executor | None = None,
+               chunk_size: int | None = None, *, controller: str = "bsmc",
+               t_final: float | None = None, disturbance: bool = True,
+               workers: int | None = None, progress: bool | None = None, out=None,
+               dt: float = 0.01, trace_dt: float = 0.1, rtol: float = 1e-6,
+               atol: float = 1e-8, max_step: float = 0.01, bound: float = 1e3
+               ) -> MonteCarloResult:
+    """Monte Carlo robustness study of the closed loop on the fast path.
+
+    Parameters
+    ----------
+    n : int
+        Number of draws, >= 1.
+    uncertainty : float
+        Relative half-width F in [0, 1): each true parameter is uniform in
+        nominal × [1 − F, 1 + F] (the paper's ±20 %: 0.2).
+    reference : {"circle", "lemniscate", "posture"}
+    estimator : {"hgo", "state"}
+        Output feedback through the HGO (default) or state feedback.
+    seed : int
+        Root seed; draw i uses ``SeedSequence(seed, spawn_key=(i,))``.
+    executor : concurrent.futures.Executor, optional
+        Runs the chunks: any executor, e.g. a ``ProcessPoolExecutor`` or
+        dask.distributed's ``Client(address).get_executor()``. Default: a
+        thread pool of ``workers`` threads.
+    chunk_size : int, optional
+        Draws per task (default: about four tasks per worker, at most 50).
+    controller : str
+        A controller with a compiled kernel (``"bsmc"``).
+    t_final : float, optional
+        Horizon [s] (default: the scenario's, 30 s for the circle).
+    disturbance : bool
+        Apply τd (its phase is drawn).
+    workers : int, optional
+        Threads of the default executor (default: the CPU count; 1 runs in
+        this thread).
+    progress : bool, optional
+        tqdm progress bar (default: on when stderr is a terminal).
+    out : path, optional
+        If given, write the files of :meth:`MonteCarloResult.write` there.
+    dt, trace_dt : float
+        Sample time of the metrics [s]; of the stored traces (envelopes) [s].
+    rtol, atol, max_step, bound
+        Integrator settings, as for :func:`nhcontrol.simulate.simulate`.
+
+    Returns
+    -------
+    MonteCarloResult
+
+    Raises
+    ------
+    ValueError
+        For n <= 0, uncertainty outside [0, 1), an unknown reference,
+        estimator or controller, a bad seed or chunk size.
+    """
+    _validate(n, uncertainty, reference, estimator, controller, seed, chunk_size, executor)
+    from .scenarios import get_scenario
+    from .simulate import build
+    t_final = float(get_scenario(reference).t_final if t_final is None else t_final)
+    if not (math.isfinite(t_final) and t_final > 0):
+        raise ValueError(f"t_final must be a finite positive time, got {t_final!r}")
+    # the nominal loop; each draw then replaces the true parameters and the phase
+    setup = build(reference, controller, estimator, uncertainty=0.0, disturbance=disturbance)
+    base = fast_loop(setup)
+    timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
+    workers = max(1, int(workers or os.cpu_count() or 1))
+    chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
+    stride = max(1, int(round(trace_dt / dt)))
+    tasks = _tasks(base, n, seed, uncertainty, setup.nominal, chunk_size, timepts,
+                   (rtol, atol, max_step, bound), min(5.0, t_final / 2), stride)
+
+    start = time.perf_counter()
+    results = _run_tasks(tasks, executor, workers, n, progress)
+    wall = time.perf_counter() - start
+
+    table, traces = _assemble(tasks, results)
+    settings = dict(n=n, uncertainty=uncertainty, reference=reference, estimator=estimator,
+                    controller=controller, seed=seed, t_final=t_final, disturbance=disturbance,
+                    chunk_size=chunk_size, rtol=rtol, atol=atol, max_step=max_step,
+                    executor=type(executor).__name__ if executor is not None else
+                    f"ThreadPoolExecutor({workers})" if workers > 1 else "serial")
+    summary = _summary(table, settings, wall)
+    ref_sig = signals(base, timepts[::stride], np.tile(base.x0, (len(timepts[::stride]), 1)))
+    reference_xy = ref_sig[[SIGNALS.index("x_ref"), SIGNALS.index("y_ref")]]
+    result = MonteCarloResult(table, summary, timepts[::stride], traces, reference_xy)
+    if out is not None:
+        result.write(out)
+    return result
+
+
+def _tasks(base, n, seed, uncertainty, nominal, chunk_size, timepts, tolerances, transient,
+           stride) -> list[ChunkTask]:
+    draws = [draw_parameters(seed, i, uncertainty, nominal) for i in range(n)]
+    plants = np.array([d[0] for d in draws])
+    phases = np.array([d[1] for d in draws])
+    return [ChunkTask(base, np.arange(i, min(i + chunk_size, n)), plants[i:i + chunk_size],
+                      phases[i:i + chunk_size], timepts, tolerances, transient, stride)
+            for i in range(0, n, chunk_size)]
+
+
+def _run_tasks(tasks, executor, workers, n, progress) -> list[ChunkResult]:
+    """Run the chunks on the executor, in completion order, with a progress bar."""
+    from tqdm.auto import tqdm
+    _warm(tasks[0])
+    results: list = [None] * len(tasks)
+    bar = tqdm(total=n, unit="draw", desc="montecarlo", disable=None if progress is None
+               else not progress)
+    try:
+        if executor is None and workers == 1:
+            for k, task in enumerate(tasks):
+                results[k] = run_chunk(task)
+                bar.update(len(task.indices))
+            return results
+        own = executor is None
+        pool = ThreadPoolExecutor(max_workers=workers) if own else executor
+        try:
+            futures = {pool.submit(run_chunk, task): k for k, task in enumerate(tasks)}
+            for fut in as_completed(futures):
+                k = futures[fut]
+                results[k] = fut.result()
+                bar.update(len(tasks[k].indices))
+        finally:
+            if own:
+                pool.shutdown(cancel_futures=True)
+        return results
+    finally:
+        bar.close()
+
+
+def _warm(task: ChunkTask) -> None:
+    """Compile (or load from the cache) once here, not in every worker thread at once."""
+    fl = task.base
+    states, *_ = integrate(fl, task.timepts[:2], *task.tolerances)
+    signals(fl, task.timepts[:2], states)
+
+
+def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
+    """Table columns in draw order, and the traces stacked in draw order."""
+    rows = [row for res in results for row in res.rows]
+    metric_names: list[str] = []
+    for row in rows:
+        metric_names += [k for k in row if k not in STATUS_COLUMNS and k not in metric_names]
+    table = {"draw": np.concatenate([t.indices for t in tasks]).astype(float)}
+    plants = np.concatenate([t.plants for t in tasks])
+    for j, name in enumerate(PARAMETER_NAMES):
+        table[name] = plants[:, j]
+    table["dist_phase"] = np.concatenate([t.phases for t in tasks])
+    for name in STATUS_COLUMNS + tuple(metric_names):
+        table[name] = np.array([row.get(name, np.nan) for row in rows], dtype=float)
+    return table, np.concatenate([res.traces for res in results])
+
+
+def _summary(table, settings, wall) -> dict:
+    ok = table["diverged"] == 0
+    stats = {}
+    for name, col in table.items():
+        if name in ("draw", "diverged"):
+            continue
+        vals = col[ok & np.isfinite(col)]
+        stats[name] = ({f"p{q}": float(v) for q, v in zip(PERCENTILES, np.percentile(vals, PERCENTILES))}
+                       | {"mean": float(vals.mean()), "count": int(vals.size)} if vals.size else
+                       {"count": 0})
+    n = int(table["draw"].size)
+    return dict(settings=settings, n_draws=n, n_diverged=int((~ok).sum()),
+                wall_time_s=wall, draws_per_s=n / wall if wall > 0 else None,
+                percentiles=stats)
+
+
+def _band(ax, t, data, color, label):
+    """Median line with 5-95 % and min-max bands over the draws (rows)."""
+    lo, p5, med, p95, hi = np.nanpercentile(data, [0, 5, 50, 95, 100], axis=0)
+    ax.fill_between(t, lo, hi, color=color, alpha=0.15, lw=0, label=f"{label} min-max")
+    ax.fill_between(t, p5, p95, color=color, alpha=0.35, lw=0, label=f"{label} 5-95 %")
+    ax.plot(t, med, color=color, lw=1.5, label=f"{label} median")
+
+
+def _figures(res: MonteCarloResult) -> dict:
+    import warnings
+
+    from . import plotting  # noqa: F401  (selects the Agg backend)
+    import matplotlib.pyplot as plt
+
+    t, tr, s = res.trace_time, res.traces, res.summary["settings"]
+    title = (f"{s['reference']} / {s['controller']} / {s['estimator']}: {res.summary['n_draws']} "
+             f"draws, uncertainty ±{100 * s['uncertainty']:.0f} %, seed {s['seed']}")
+    figs = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns after a divergence
+        fig, ax = plt.subplots(1, 2, figsize=(12, 5))
+        for k in range(min(len(tr), 100)):
+            ax[0].plot(tr[k, 0], tr[k, 1], color="C0", lw=0.5, alpha=0.25)
+        ax[0].plot(res.reference[0], res.reference[1], "k--", lw=1.5, label="reference")
+        ax[0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+                  title=f"paths (first {min(len(tr), 100)} draws)")
+        ax[0].legend()
+        _band(ax[1], t, tr[:, 0], "C0", "x")
+        _band(ax[1], t, tr[:, 1], "C1", "y")
+        ax[1].plot(t, res.reference[0], "k--", lw=0.8)
+        ax[1].plot(t, res.reference[1], "k:", lw=0.8)
+        ax[1].set(xlabel="t [s]", ylabel="[m]", title="position envelope")
+        ax[1].legend(fontsize=7, ncol=2)
+        fig.suptitle(title)
+        figs["envelope_trajectory.png"] = fig
+
+        fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+        _band(ax[0], t, tr[:, 2], "C3", "position error")
+        ax[0].set(xlabel="t [s]", ylabel="[m]", yscale="log", title="position error envelope")
+        _band(ax[1], t, tr[:, 3], "C2", "heading error")
+        ax[1].set(xlabel="t [s]", ylabel="[rad]", yscale="log", title="heading error envelope")
+        for a in ax:
+            a.legend(fontsize=7)
+        fig.suptitle(title)
+        figs["envelope_error.png"] = fig
+
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        final = res.table.get("final_position_error", np.array([]))
+        final = final[np.isfinite(final)]
+        ax.hist(final, bins=max(10, min(60, int(np.sqrt(max(final.size, 1))) * 2)), color="C0")
+        ax.set(xlabel="final position error [m]", ylabel="draws",
+               title=f"final position error ({final.size} converged draws)")
+        fig.suptitle(title, fontsize=9)
+        figs["final_error_hist.png"] = fig
+    for f in figs.values():
+        for a in f.axes:
+            a.grid(True, alpha=0.3)
+        f.tight_layout()
+    return figs

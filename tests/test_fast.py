@@ -1,0 +1,104 @@
+"""The compiled fast path runs the loop python-control runs, and the BDF port is SciPy's."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from nhcontrol import fast
+from nhcontrol.blocks.references import circle
+from nhcontrol.metrics import metrics
+from nhcontrol.simulate import SimulationError, build, run_loop, simulate
+
+TIGHT = dict(rtol=1e-10, atol=1e-12)  # two integrators agree to their tolerance, no better
+
+
+@pytest.fixture(scope="module")
+def ofb_circle():
+    return build("circle", estimator="hgo")
+
+
+def test_rhs_and_outputs_equal_the_interconnection(ofb_circle, rng):
+    """Same kernels, same wiring: loop_rhs is python-control's dynamics, to round-off."""
+    fl = fast.fast_loop(ofb_circle)
+    loop = ofb_circle.loop
+    rows = [fast.SIGNALS.index(name) for name in loop.output_labels]
+    for _ in range(5):
+        t = rng.uniform(0, 30)
+        x = ofb_circle.x0 + rng.normal(0, 0.3, loop.nstates)
+        np.testing.assert_allclose(fast.loop_rhs(t, x, fl.codes, fl.prm),
+                                   loop.dynamics(t, x, np.zeros(0)), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fast.loop_signals(t, x, fl.codes, fl.prm)[rows],
+                                   loop.output(t, x, np.zeros(0)), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("reference, estimator", [("circle", "hgo"), ("posture", "hgo"),
+                                                  ("lemniscate", "state")])
+def test_fast_path_agrees_with_python_control(reference, estimator):
+    """Final states within 1e-6 (measured: ~1e-8 at these tolerances, 3 s horizon)."""
+    setup = build(reference, estimator=estimator)
+    t = np.arange(0.0, 3.0 + 1e-9, 0.01)
+    slow = run_loop(setup, t, method="LSODA", **TIGHT)
+    quick = run_loop(setup, t, method="fast", **TIGHT)
+    assert quick.output_labels == slow.output_labels
+    assert quick.state_labels == slow.state_labels
+    np.testing.assert_allclose(quick.states[:, -1], slow.states[:, -1], rtol=0, atol=1e-6)
+    scale = 1 + np.abs(slow.outputs).max(axis=1, keepdims=True)
+    assert np.nanmax(np.abs(quick.outputs - slow.outputs) / scale) < 1e-6
+
+
+def test_bdf_port_takes_scipys_steps():
+    """Same algorithm: same Jacobian and LU counts as solve_ivp(BDF), same solution."""
+    fl = fast.fast_loop(build("circle", estimator="state"))
+    t = np.linspace(0.0, 1.0, 11)
+    states, status, _, counts = fast.integrate(fl, t)
+    ref = solve_ivp(lambda s, x: fast.loop_rhs(s, x, fl.codes, fl.prm), (0.0, 1.0), fl.x0,
+                    method="BDF", rtol=1e-6, atol=1e-8, max_step=0.01, t_eval=t)
+    assert status == 0
+    assert (counts[1], counts[2]) == (ref.njev, ref.nlu)
+    np.testing.assert_allclose(states, ref.y.T, rtol=0, atol=1e-8)
+
+
+def test_simulate_method_fast_is_a_drop_in():
+    resp = simulate("circle", estimator="hgo", t_final=6.0, method="fast")
+    m = metrics(resp, transient=3.0)
+    assert m["max_position_error"] < 0.02
+    assert {"v", "omega", "x_hat", "c1_margin"} <= set(resp.output_labels)
+    assert resp.params["estimator"] == "hgo" and resp.params["fast_counts"][0] > 0
+
+
+def test_custom_circle_keeps_its_parameters():
+    """The path comes from the reference block, not from its preset name."""
+    setup = build(circle(radius=2.0, rate=0.1), estimator="state")
+    resp = run_loop(setup, np.arange(0.0, 1.0, 0.01), method="fast")
+    x_ref = resp.outputs[resp.output_labels.index("x_ref")]
+    np.testing.assert_allclose(x_ref[0], 2.0)
+
+
+def test_divergence_is_reported():
+    setup = build("posture", estimator="hgo", tau_max=math.inf)  # HGO peaking, unbounded law
+    with pytest.raises(SimulationError, match="diverged|NaN|step size"):
+        run_loop(setup, np.arange(0.0, 2.0, 0.01), method="fast")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(estimator="hgo", noise=0.01), "noise"),
+    (dict(estimator="ekf"), "continuous-time")])
+def test_what_the_fast_path_does_not_run_is_a_clear_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        fast.fast_loop(build("circle", **kwargs))
+
+
+def test_controller_without_a_kernel_is_a_clear_error():
+    setup = build("circle")
+    setup.settings["controller"] = "no-such-law"
+    with pytest.raises(ValueError, match="compiled kernel"):
+        fast.fast_loop(setup)
+
+
+def test_cache_is_keyed_on_the_kernels_it_inlines():
+    """An edit of a kernel module must invalidate the compiled fast path."""
+    names = {p.rsplit("/", 1)[-1] for p in fast._DEPENDENCIES}
+    assert {"wmr.py", "bsmc.py", "estimators.py", "references.py", "disturbance.py",
+            "kernel.py", "fast.py"} <= names
