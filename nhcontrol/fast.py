@@ -67,10 +67,32 @@ __all__ = ["FastLoop", "fast_loop", "run_fast", "solve", "loop_rhs", "loop_signa
 # locator keys the cache of *this* module on the sources of every module whose
 # kernels it calls; it leaves every other cached function alone.
 
-_DEPENDENCIES = tuple(sorted({os.path.abspath(sys.modules[f.__module__].__file__) for f in (
-    plant_rhs, wheel_to_body, disturbance_torque, sinusoid_path, flat_reference, hgo_rhs,
-    estimate_output, bsmc_law, bsmc_terms)} | {os.path.abspath(_kernel_module.__file__),
-                                                 os.path.abspath(__file__)}))
+def _kernel_sources(roots) -> set[str]:
+    """Source files of ``roots`` and of every numba function they call, transitively."""
+    from numba.core.dispatcher import Dispatcher
+    files, seen, stack = set(), set(), list(roots)
+    while stack:
+        disp = stack.pop()
+        if id(disp) in seen:
+            continue
+        seen.add(id(disp))
+        code = disp.py_func.__code__
+        files.add(os.path.abspath(code.co_filename))
+        codes = [code]
+        while codes:  # names used in the function and in its nested code objects
+            c = codes.pop()
+            codes += [k for k in c.co_consts if hasattr(k, "co_names")]
+            for name in c.co_names:
+                obj = disp.py_func.__globals__.get(name)
+                if isinstance(obj, Dispatcher):
+                    stack.append(obj)
+    return files
+
+
+_DEPENDENCIES = tuple(sorted(_kernel_sources(
+    (plant_rhs, wheel_to_body, disturbance_torque, sinusoid_path, flat_reference, hgo_rhs,
+     estimate_output, bsmc_law, bsmc_terms))
+    | {os.path.abspath(_kernel_module.__file__), os.path.abspath(__file__)}))
 
 
 @functools.lru_cache(maxsize=None)
