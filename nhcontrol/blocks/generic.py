@@ -1,0 +1,507 @@
+"""Plant, BSMC and HGO blocks for any system of the class, from its derived normal form.
+
+:class:`~nhcontrol.systems.nonholonomic.NonholonomicSystem` derives the
+reduced model (Eq. 10) and :class:`~nhcontrol.systems.nonholonomic.NormalForm`
+the terms ᾱ, Γ̄, β̄ (Eq. 14) from J, S, Q, M, V, B. This module turns them
+into blocks with the signal contract of ``docs/design.md``, so that a new
+robot of the class runs in the same loops as the paper's WMR:
+
+* :func:`derived_plant` - any system of the class (Eq. 10); states and
+  outputs named after ``system.x``, inputs ``tau_r, tau_l, taud_r, taud_l``.
+* :class:`DerivedModel` - the derived normal form in the coordinates the
+  BSMC of :mod:`~nhcontrol.blocks.bsmc` works in; checks that the system
+  fits that controller (see below).
+* :func:`derived_state_estimator`, :func:`derived_bsmc_controller`,
+  :func:`derived_hgo_estimator` - state pass-through, BSMC (the existing
+  :func:`~nhcontrol.blocks.bsmc.bsmc_terms` kernel for u, then
+  τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the *derived* nominal terms) and the HGO of
+  Eq. 72 (its injection terms by composition with
+  :func:`~nhcontrol.blocks.estimators.hgo_rhs`, its model part derived).
+* :func:`derived_closed_loop`, :func:`simulate_derived` - the paper's
+  scenarios for a derived model.
+
+The BSMC of ``bsmc.py`` reads the estimate ``[x, y, θ, v, ω]`` and assumes
+outputs ``y1 = θ``, ``y2 = x cos θ + y sin θ``, internal coordinate
+``η1 = x sin θ − y cos θ`` with ``η̇1 = ξ1,2 ξ2,1`` (no side slip at
+(x, y)), and nominal terms that do not depend on coordinates the estimate
+does not carry (here the wheel angles of an inertial drive).
+:class:`DerivedModel` checks all of this symbolically and says which
+condition fails; Eqs. 10–19 themselves (relative degree, β̄ singular,
+T not a diffeomorphism) are checked by ``nonholonomic.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Mapping, Sequence
+
+import control as ct
+import numpy as np
+import sympy as sp
+
+from ..systems.nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
+from ..systems.wmr import WMRParameters, nf_rhs as wmr_nf_rhs
+from .bsmc import ESTIMATE_SIGNALS, GAIN_NAMES, BSMCGains, bsmc_terms, estimate_to_normal
+from .disturbance import disturbance_source
+from .estimators import (ESTIMATOR_INPUTS, HGO_GAIN_NAMES, HGO_PREFIX, HGO_STATES,
+                         estimate_output, hgo_initial_state, hgo_rhs, validate_hgo_gains)
+from .references import REF_SIGNALS, get_path, reference_generator
+
+__all__ = ["DerivedModel", "derived_plant", "derived_state_estimator",
+           "derived_bsmc_controller", "derived_hgo_estimator", "derived_closed_loop",
+           "simulate_derived",
+           "hgo_injection", "system_params", "CONTROLLER_OUTPUTS"]
+
+#: Outputs of :func:`derived_bsmc_controller` (those of ``bsmc_controller``).
+CONTROLLER_OUTPUTS = ("tau_r", "tau_l", "s1", "z", "s2", "D", "c1_margin")
+_DIAGNOSTICS = [0, 1, 2, 3, 10]  # s1, z, s2, D, c1_margin in bsmc.TERM_NAMES
+# hgo_rhs's injection terms do not depend on the nominal model (they read the
+# measured pose only); any valid WMR vector serves for the composition.
+_ANY_WMR = WMRParameters().array
+# β̄0 counts as singular where |det β̄0| <= this times max|β̄0 ij|² (scale-free).
+_BETA_RCOND = 1e-12
+
+
+def _zero(expr) -> bool:
+    return sp.simplify(sp.expand(expr)) == 0
+
+
+def system_params(system: NonholonomicSystem, values, prefix: str) -> dict[str, float]:
+    """A python-control ``params`` dict ``{prefix + name: value}`` in ``system.params`` order."""
+    values = np.asarray(system.nominal if values is None else values, dtype=float)
+    if values.shape != (len(system.params),) or not np.all(np.isfinite(values)):
+        raise ValueError(f"{system.name}: need {len(system.params)} finite parameter values "
+                         f"({', '.join(map(str, system.params))}), got {values!r}")
+    return {prefix + str(s): float(v) for s, v in zip(system.params, values)}
+
+
+def _vector(prm: Mapping[str, float], names: Sequence[str], default: np.ndarray) -> np.ndarray:
+    """Block parameter vector from the params dict python-control passes (hot path)."""
+    if not prm:
+        return default
+    return np.array([prm.get(n, default[i]) for i, n in enumerate(names)])
+
+
+# --------------------------------------------------------------------------
+# the derived model in the BSMC's coordinates
+# --------------------------------------------------------------------------
+
+class DerivedModel:
+    """A derived normal form seen through the BSMC's estimate ``[x, y, θ, v, ω]``.
+
+    Parameters
+    ----------
+    system : NonholonomicSystem
+        Two inputs (n − m = 2).
+    normal_form : NormalForm, optional
+        Default ``system.normal_form()``. Must have ``h = [θ, x cos θ +
+        y sin θ]`` and ``ψ1 = x sin θ − y cos θ``; further internal
+        coordinates (ψ2 …) are the BSMC's unobserved zero dynamics.
+    pose : (x, y, theta) symbols of ``system.q``, optional
+        Default the first three coordinates.
+
+    Raises
+    ------
+    ValueError
+        If the system does not fit the BSMC: wrong number of inputs, other
+        outputs, η̇1 ≠ ξ1,2 ξ2,1 (side slip at (x, y)), or nominal terms
+        depending on coordinates outside the pose.
+
+    Notes
+    -----
+    The reduced normal-form state is ``z = [η1, ξ1,1, ξ1,2, ξ2,1, ξ2,2]``
+    (that of ``wmr.py``). A plant state is rebuilt from it with the pose
+    ``x = ξ2,1 cos θ + η1 sin θ``, ``y = ξ2,1 sin θ − η1 cos θ``, the other
+    coordinates 0 (checked not to matter) and ``ϖ = Φ(q)⁻¹ [ξ1,2, ξ2,2]``
+    (Φ is invertible wherever β̄ is, since β̄ = Φ N⁻¹ B̄). ᾱ, Γ̄ and β̄ are
+    substituted into these z-coordinates symbolically (2×2 inverses only,
+    no simplification) and lambdified once: one numpy call per evaluation,
+    equal to :meth:`NormalForm.terms` to rounding.
+    """
+
+    def __init__(self, system: NonholonomicSystem, normal_form: NormalForm | None = None,
+                 pose: Sequence[sp.Symbol] | None = None):
+        if system.k != 2:
+            raise ValueError(f"{system.name} has {system.k} inputs; the BSMC drives two "
+                             "(heading and forward channels)")
+        self.system = system
+        self.nf = system.normal_form() if normal_form is None else normal_form
+        pose = tuple(system.q[:3] if pose is None else pose)
+        if len(pose) != 3 or not set(pose) <= set(system.q):
+            raise ValueError(f"pose must be three of the coordinates {system.q}, got {pose}")
+        self.pose = pose
+        self._index = [system.q.index(s) for s in pose]
+        self._check_structure()
+        self._build_numerics()
+
+    def __repr__(self) -> str:
+        return f"DerivedModel({self.system.name!r})"
+
+    def _check_structure(self) -> None:
+        x, y, th = self.pose
+        c, s = sp.cos(th), sp.sin(th)
+        nf, name = self.nf, self.system.name
+        wanted = [("output y1", nf.h[0], th), ("output y2", nf.h[1], x * c + y * s),
+                  ("internal coordinate eta1", nf.psi[0], x * s - y * c)]
+        for what, got, want in wanted:
+            if not _zero(got - want):
+                raise ValueError(f"{name}: {what} is {got}, the BSMC needs {want}")
+        # The BSMC's position loop differentiates η1 as ω ξ2,1: the
+        # no-side-slip constraint at (x, y). A sleigh or an off-axle point fails.
+        if not _zero(nf.eta_dot[0] - nf.xi2[0] * nf.h[1]):
+            raise ValueError(f"{name}: d(eta1)/dt = {sp.simplify(nf.eta_dot[0])} is not "
+                             "xi12 * xi21 (the point (x, y) may slip sideways); the BSMC's "
+                             "internal dynamics do not apply")
+        hidden = set(self.system.q) - set(self.pose)
+        used = set()
+        for expr in (nf.alpha, nf.Phi, self.system.N, self.system.F, self.system.Bbar):
+            used |= expr.free_symbols
+        if used & hidden:
+            raise ValueError(f"{name}: the normal-form terms depend on "
+                             f"{sorted(map(str, used & hidden))}, which the estimate "
+                             "[x, y, theta, v, omega] does not carry")
+
+    def _build_numerics(self) -> None:
+        system, nf = self.system, self.nf
+        # Dummies: cannot clash with a user's symbol of the same name
+        z = self.z = sp.Matrix(sp.symbols("eta1 xi11 xi12 xi21 xi22", cls=sp.Dummy, real=True))
+        eta, th, w, xi21, xi22 = z
+        x, y, theta = self.pose
+        to_q = {s: sp.Integer(0) for s in system.q}
+        to_q.update({x: xi21 * sp.cos(th) + eta * sp.sin(th),
+                     y: xi21 * sp.sin(th) - eta * sp.cos(th), theta: th})
+        phi = nf.Phi.xreplace(to_q)
+        varpi = (phi.adjugate() / phi.det()) * sp.Matrix([w, xi22])  # ϖ = Φ⁻¹ [ξ12, ξ22]
+        to_x = {**to_q, **dict(zip(system.varpi, varpi))}
+        terms = nf.symbolic_terms(simplify=False)
+        args = [list(z), list(system.params)]
+        self._state_fn = sp.lambdify(args, sp.Matrix([*[to_q[s] for s in system.q], *varpi]),
+                                     modules="numpy", cse=True)
+        self._terms_fn = sp.lambdify(args, tuple(t.xreplace(to_x) for t in terms),
+                                     modules="numpy", cse=True)
+
+    # --- coordinates -----------------------------------------------------
+
+    def state_from_normal(self, z, p) -> np.ndarray:
+        """Plant state ``[q, ϖ]`` from ``z = [η1, ξ11, ξ12, ξ21, ξ22]`` (see Notes)."""
+        return np.asarray(self._state_fn(z, p), float).ravel()
+
+    def state_from_estimate(self, est, p) -> np.ndarray:
+        """Plant state from ``[x, y, θ, v, ω]`` (through the BSMC's own map to z)."""
+        return self.state_from_normal(estimate_to_normal(np.asarray(est, float)), p)
+
+    def estimate_from_state(self, x, p) -> np.ndarray:
+        """``[x, y, θ, v, ω]`` with v = ẋ cos θ + ẏ sin θ, ω = θ̇ from q̇ = C ϖ."""
+        qdot = self.system.reduced_terms(x, p)[0]
+        ix, iy, ith = self._index
+        th = x[ith]
+        v = qdot[ix] * math.cos(th) + qdot[iy] * math.sin(th)
+        return np.array([x[ix], x[iy], th, v, qdot[ith]])
+
+    def pose_state(self, pose) -> np.ndarray:
+        """Plant state at rest at ``(x, y, θ)``, every other coordinate 0."""
+        x = np.zeros(self.system.n + self.system.k)
+        x[self._index] = pose
+        return x
+
+    # --- dynamics --------------------------------------------------------
+
+    def terms(self, z, p) -> NormalFormTerms:
+        """ᾱ, Γ̄, β̄ (derived, Eq. 14) at the reduced normal-form state ``z``."""
+        alpha, gamma, beta = self._terms_fn(z, p)
+        return NormalFormTerms(np.asarray(alpha, float).ravel(), np.asarray(gamma, float).ravel(),
+                               np.asarray(beta, float))
+
+    def nf_rhs(self, z, tau, taud, p) -> np.ndarray:
+        """``ż``: η̇1 = ξ12 ξ21, ξ̇i1 = ξi2, ξ̇i2 = ᾱi + Γ̄i + β̄i (τ − τd)."""
+        alpha, gamma, beta = self.terms(z, p)
+        acc = alpha + gamma + beta @ (np.asarray(tau, float) - np.asarray(taud, float))
+        return np.array([z[2] * z[3], z[2], acc[0], z[4], acc[1]])
+
+    def linearizing_torque(self, u, z, p) -> np.ndarray:
+        """τ = β̄⁻¹ (u − ᾱ − Γ̄) (Eq. 20) with the derived terms at parameters ``p``.
+
+        Raises
+        ------
+        ValueError
+            Where β̄ is singular (the state is outside the class there).
+        """
+        alpha, gamma, beta = self.terms(z, p)
+        b = np.asarray(u, float) - alpha - gamma
+        # 2×2 by Cramer's rule: numpy's solve and cond cost more than the model
+        det = beta[0, 0] * beta[1, 1] - beta[0, 1] * beta[1, 0]
+        if abs(det) <= _BETA_RCOND * np.abs(beta).max() ** 2:  # (NaN passes through)
+            raise ValueError(f"{self.system.name}: decoupling matrix beta is singular at "
+                             f"z = {np.array2string(np.asarray(z), precision=4)}; "
+                             "feedback linearization undefined (outside the class here)")
+        return np.array([beta[1, 1] * b[0] - beta[0, 1] * b[1],
+                         beta[0, 0] * b[1] - beta[1, 0] * b[0]]) / det
+
+
+# --------------------------------------------------------------------------
+# blocks
+# --------------------------------------------------------------------------
+
+def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
+                  inputs: Sequence[str] = ("tau_r", "tau_l"),
+                  disturbances: Sequence[str] = ("taud_r", "taud_l"),
+                  prefix: str = "plant_") -> ct.NonlinearIOSystem:
+    """Any system of the class (Eq. 10) as a ``NonlinearIOSystem``.
+
+    Parameters
+    ----------
+    system : NonholonomicSystem
+    params : array_like, optional
+        True parameter values in ``system.params`` order (default
+        ``system.nominal``); block params ``plant_<name>``.
+    inputs, disturbances : sequence of str
+        Names of the n − m control and disturbance torques (τ − τd enters).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States and outputs named after ``system.x`` (for the WMR
+        ``x, y, theta, omega_r, omega_l``, as :func:`~nhcontrol.blocks.plant.wmr_plant`).
+    """
+    if len(inputs) != system.k or len(disturbances) != system.k:
+        raise ValueError(f"{system.name} has {system.k} inputs: give {system.k} input and "
+                         f"disturbance names, got {list(inputs)}, {list(disturbances)}")
+    prm0 = system_params(system, params, prefix)
+    names, default = list(prm0), np.array(list(prm0.values()))
+    f, k = system.rhs(), system.k
+
+    def updfcn(t, x, u, prm):
+        return f(x, u[:k], u[k:], _vector(prm, names, default))
+
+    states = [str(s) for s in system.x]
+    return ct.nlsys(updfcn, lambda t, x, u, prm: x, name=name, states=states, outputs=states,
+                    inputs=[*inputs, *disturbances], params=prm0)
+
+
+def derived_state_estimator(model: DerivedModel, params=None,
+                            name: str = "estimator") -> ct.NonlinearIOSystem:
+    """State feedback: the plant state to ``x_hat … omega_hat`` (params ``est_<name>``).
+
+    Pass the plant's true parameters for exact (v, ω).
+    """
+    prm0 = system_params(model.system, params, "est_")
+    names, default = list(prm0), np.array(list(prm0.values()))
+
+    def outfcn(t, x, u, prm):
+        return model.estimate_from_state(u, _vector(prm, names, default))
+
+    return ct.nlsys(None, outfcn, name=name, inputs=[str(s) for s in model.system.x],
+                    outputs=list(ESTIMATE_SIGNALS), params=prm0)
+
+
+def derived_bsmc_controller(model: DerivedModel, gains: BSMCGains | None = None, nominal=None,
+                            name: str = "controller") -> ct.NonlinearIOSystem:
+    """The BSMC of ``bsmc.py`` on a derived model.
+
+    u = ``bsmc_terms(est, ref, g)[u1, u2]`` (the same kernel as
+    :func:`~nhcontrol.blocks.bsmc.bsmc_controller`), then
+    τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the derived nominal terms, saturated per
+    wheel at ``gains.tau_max``.
+
+    Parameters
+    ----------
+    model : DerivedModel
+    gains : BSMCGains, optional
+        Default the paper's tracking gains; params ``bsmc_k1`` ….
+    nominal : array_like, optional
+        The nominal parameters (default ``system.nominal``); params ``ctrl_<name>``.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Inputs ``x_hat … omega_hat`` and :data:`REF_SIGNALS`; outputs
+        :data:`CONTROLLER_OUTPUTS`.
+    """
+    gains = gains or BSMCGains()
+    g0 = gains.array
+    prm0 = system_params(model.system, nominal, "ctrl_")
+    names, default = list(prm0), np.array(list(prm0.values()))
+    gain_names = ["bsmc_" + n for n in GAIN_NAMES]
+    n_est = len(ESTIMATE_SIGNALS)
+
+    def outfcn(t, x, u, prm):
+        g = _vector(prm, gain_names, g0)
+        est = np.ascontiguousarray(u[:n_est], dtype=float)
+        terms = bsmc_terms(est, np.ascontiguousarray(u[n_est:], dtype=float), g)
+        tau = model.linearizing_torque(terms[8:10], estimate_to_normal(est),
+                                       _vector(prm, names, default))
+        return np.concatenate((np.clip(tau, -g[10], g[10]), terms[_DIAGNOSTICS]))
+
+    return ct.nlsys(None, outfcn, name=name, inputs=list(ESTIMATE_SIGNALS + REF_SIGNALS),
+                    outputs=list(CONTROLLER_OUTPUTS), params={**gains.to_params(), **prm0})
+
+
+def hgo_injection(zh, meas, gains) -> np.ndarray:
+    """The output-injection terms of the HGO (Eq. 72) alone.
+
+    ``hgo_rhs`` is the WMR model ``nf_rhs`` plus these terms; they read the
+    measured pose only, so subtracting ``nf_rhs`` at the same arguments
+    leaves them for any system whose outputs are the BSMC's (rounding
+    ≈ 1e-16 of the WMR model's size). A split ``hgo_rhs = nf_rhs +
+    hgo_injection`` in ``estimators.py`` would make this a plain call.
+    """
+    zh = np.ascontiguousarray(zh, dtype=float)
+    tau = np.zeros(2)
+    return (hgo_rhs(zh, np.ascontiguousarray(meas, dtype=float), tau, gains, _ANY_WMR)
+            - wmr_nf_rhs(zh, tau, tau, _ANY_WMR))
+
+
+def derived_hgo_estimator(model: DerivedModel, h11: float = 2.0, h12: float = 3.0,
+                          h21: float = 6.0, h22: float = 11.0, eps1: float = 0.01,
+                          eps2: float = 0.01, L_eta: float = 5.0, *, p0=None,
+                          xhat0: Sequence[float] = (0.0, 0.0, math.radians(57.0)),
+                          name: str = "estimator") -> ct.NonlinearIOSystem:
+    """The full-order HGO of Eq. 72 with the derived nominal model.
+
+    ``ż̂ = model.nf_rhs(ẑ, τ, 0, p0) + hgo_injection(ẑ, y, gains)``; signals,
+    states, gains (params ``hgo_h11 …``), initial state and output map are
+    those of :func:`~nhcontrol.blocks.estimators.hgo_estimator`, the nominal
+    model travels as params ``hgo_<name>``.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        ``sys.initial_state`` holds the normal-form image of ``xhat0``.
+    """
+    gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
+    prm0 = system_params(model.system, p0, HGO_PREFIX)
+    names, default = list(prm0), np.array(list(prm0.values()))
+    gain_names = [HGO_PREFIX + k for k in HGO_GAIN_NAMES]
+
+    def gains_of(prm):
+        g = _vector(prm, gain_names, gains)
+        return g if g is gains or np.array_equal(g, gains) else validate_hgo_gains(*g)
+
+    def updfcn(t, zh, u, prm):
+        tau = np.asarray(u[3:5], float)
+        return (model.nf_rhs(zh, tau, np.zeros(2), _vector(prm, names, default))
+                + hgo_injection(zh, u[:3], gains_of(prm)))
+
+    params = {k: float(v) for k, v in zip(gain_names, gains)} | prm0
+    sys = ct.nlsys(updfcn, lambda t, zh, u, prm: estimate_output(
+        np.ascontiguousarray(zh, dtype=float), _ANY_WMR), name=name,
+        inputs=list(ESTIMATOR_INPUTS), states=list(HGO_STATES),
+        outputs=list(ESTIMATE_SIGNALS), params=params)
+    # the normal-form image of a pose guess is the same for every compatible
+    # system (η1, θ, ξ21 from the pose, ξ12 = ω, ξ22 = v − ω η1)
+    sys.initial_state = hgo_initial_state(xhat0)
+    return sys
+
+
+def derived_closed_loop(model: DerivedModel, reference="circle", estimator: str = "state",
+                        true=None, nominal=None, gains: BSMCGains | None = None,
+                        disturbance: float = 5.0, x0=None, xhat0=None,
+                        observer: Mapping | None = None):
+    """Plant, reference, disturbance, (sensor,) estimator and BSMC of a derived model.
+
+    Parameters
+    ----------
+    model : DerivedModel
+    reference : str or Path
+        ``"circle"``, ``"lemniscate"``, ``"posture"`` or a Path.
+    estimator : {"state", "hgo"}
+    true, nominal : array_like, optional
+        Plant and controller (and observer) parameters; default ``system.nominal``.
+    gains : BSMCGains, optional
+        Default the scenario's (:mod:`nhcontrol.scenarios`): tracking gains
+        with δ = 0.01, or the posture gains.
+    disturbance : float
+        Amplitude of τd = a sin 3t on both wheels [N·m] (the paper: 5).
+    x0, xhat0 : (x, y, θ), optional
+        Initial pose and (HGO) initial estimate; default the scenario's.
+    observer : mapping, optional
+        HGO gains (keywords of :func:`derived_hgo_estimator`); default the
+        scenario's (the paper's tracking or posture set).
+
+    Returns
+    -------
+    loop : control.InterconnectedSystem
+    x_init : ndarray
+        Plant at rest at ``x0``, then the observer's initial state.
+    """
+    from ..loop import closed_loop
+    from ..scenarios import get_scenario
+    from .sensors import sensor
+
+    path = get_path(reference)
+    sc = get_scenario("posture" if path.is_posture else
+                      path.name if path.name in ("circle", "lemniscate") else "circle")
+    blocks = dict(plant=derived_plant(model.system, true), reference=reference_generator(path),
+                  disturbance=disturbance_source(amplitude=disturbance),
+                  controller=derived_bsmc_controller(model, gains or sc.gains, nominal))
+    x_init = model.pose_state(sc.x0 if x0 is None else x0)
+    if estimator == "state":
+        blocks["estimator"] = derived_state_estimator(model, true)
+    elif estimator == "hgo":
+        h11, h12, h21, h22 = sc.observer
+        obs = dict(h11=h11, h12=h12, h21=h21, h22=h22, eps1=sc.eps, eps2=sc.eps,
+                   L_eta=sc.L_eta) | dict(observer or {})
+        blocks["estimator"] = derived_hgo_estimator(
+            model, **obs, p0=nominal, xhat0=sc.xhat0 if xhat0 is None else xhat0)
+        blocks["sensor"] = sensor()
+        x_init = np.concatenate([x_init, blocks["estimator"].initial_state])
+    else:
+        raise ValueError(f"unknown estimator {estimator!r}; choose 'state' or 'hgo'")
+    with warnings.catch_warnings():
+        # coordinates no block reads (an inertial drive's wheel angles) are fine
+        warnings.filterwarnings("ignore", "Unused output", UserWarning)
+        return closed_loop(**blocks), x_init
+
+
+def simulate_derived(model: DerivedModel, reference="circle", estimator: str = "state",
+                     t_final: float = 10.0, dt: float = 0.01, rtol: float = 1e-6,
+                     atol: float = 1e-8, max_step: float = 0.01, bound: float = 1e3,
+                     **loop_kwargs):
+    """Run :func:`derived_closed_loop` with the solver settings of :func:`nhcontrol.simulate`.
+
+    Parameters
+    ----------
+    t_final, dt : float
+        Horizon and output sample time [s].
+    rtol, atol, max_step : float
+        LSODA settings (``scipy.integrate.solve_ivp``).
+    bound : float
+        The run stops with :class:`SimulationError` when the position leaves
+        the box |x|, |y| < ``bound`` m.
+    **loop_kwargs
+        Passed to :func:`derived_closed_loop` (true, nominal, gains, x0 …).
+
+    Returns
+    -------
+    control.TimeResponseData
+
+    Raises
+    ------
+    SimulationError
+        If the solver fails, the robot leaves the box or the state becomes
+        non-finite.
+    """
+    from ..simulate import SimulationError
+
+    loop, x0 = derived_closed_loop(model, reference, estimator, **loop_kwargs)
+    timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
+    ix, iy = (loop.state_labels.index(f"plant_{s}") for s in model.pose[:2])
+
+    def escaped(t, x):  # terminal event: the robot leaves a 1 km box (or NaN)
+        size = max(abs(x[ix]), abs(x[iy]))
+        return bound - size if math.isfinite(size) else -1.0
+    escaped.terminal = True
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # LSODA's chatter; failures raise below
+        try:
+            resp = ct.input_output_response(
+                loop, timepts, 0, x0, solve_ivp_method="LSODA",
+                solve_ivp_kwargs=dict(rtol=rtol, atol=atol, max_step=max_step, events=escaped))
+        except (RuntimeError, ValueError) as exc:
+            raise SimulationError(f"{model.system.name}, {estimator} feedback: {exc}") from None
+    if resp.time[-1] < timepts[-1] - 1e-9 or not np.all(np.isfinite(resp.states)):
+        raise SimulationError(f"{model.system.name}, {estimator} feedback diverged near "
+                              f"t = {resp.time[-1]:.4g} s")
+    return resp
