@@ -54,6 +54,7 @@ __all__ = [
     "XHAT0_POSTURE",
     "EKF_PREFIX",
     "hgo_rhs",
+    "hgo_injection",
     "estimate_output",
     "plant_step",
     "plant_step_jacobian",
@@ -110,21 +111,32 @@ def hgo_rhs(zh, meas, tau, gains, p0):
         d/dt of ``zh``: the nominal normal-form model (τd = 0) plus the
         output-injection terms Lη (ζ − η̂) and (hi,1/εi, hi,2/εi²)(yi − ξ̂i,1).
     """
+    return nf_rhs(zh, tau, np.zeros(2), p0) + hgo_injection(zh, meas, gains)
+
+
+@kernel
+def hgo_injection(zh, meas, gains):
+    """The output-injection terms of Eq. 72 alone (they read the measured pose only).
+
+    ``Lη (ζ − η̂)`` and ``(hi,1/εi, hi,2/εi²)(yi − ξ̂i,1)``; the HGO of any
+    system with the WMR's outputs is its nominal model plus these terms.
+    """
     h11, h12, h21, h22 = gains[0], gains[1], gains[2], gains[3]
     eps1, eps2, l_eta = gains[4], gains[5], gains[6]
     # ζ = η, y1 = θ, y2 = ξ2,1 are functions of the pose only: the normal-form
-    # map at zero wheel speeds gives them without re-typing the formulas.
+    # map at zero wheel speeds gives them without re-typing the formulas (the
+    # parameters only scale the wheel speeds, so any positive vector serves).
     pose = np.zeros(5)
     pose[0], pose[1], pose[2] = meas[0], meas[1], meas[2]
-    zm = normal_form(pose, p0)
-    out = nf_rhs(zh, tau, np.zeros(2), p0)
+    zm = normal_form(pose, np.ones(5))
     e1 = zm[1] - zh[1]
     e2 = zm[3] - zh[3]
-    out[0] += l_eta * (zm[0] - zh[0])
-    out[1] += h11 / eps1 * e1
-    out[2] += h12 / (eps1 * eps1) * e1
-    out[3] += h21 / eps2 * e2
-    out[4] += h22 / (eps2 * eps2) * e2
+    out = np.empty(5)
+    out[0] = l_eta * (zm[0] - zh[0])
+    out[1] = h11 / eps1 * e1
+    out[2] = h12 / (eps1 * eps1) * e1
+    out[3] = h21 / eps2 * e2
+    out[4] = h22 / (eps2 * eps2) * e2
     return out
 
 

@@ -15,8 +15,8 @@ robot of the class runs in the same loops as the paper's WMR:
   :func:`derived_hgo_estimator` - state pass-through, BSMC (the existing
   :func:`~nhcontrol.blocks.bsmc.bsmc_terms` kernel for u, then
   τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the *derived* nominal terms) and the HGO of
-  Eq. 72 (its injection terms by composition with
-  :func:`~nhcontrol.blocks.estimators.hgo_rhs`, its model part derived).
+  Eq. 72 (the injection terms of
+  :func:`~nhcontrol.blocks.estimators.hgo_injection`, its model part derived).
 * :func:`derived_closed_loop`, :func:`simulate_derived` - the paper's
   scenarios for a derived model.
 
@@ -41,26 +41,27 @@ import numpy as np
 import sympy as sp
 
 from ..systems.nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
-from ..systems.wmr import WMRParameters, nf_rhs as wmr_nf_rhs
+from ..systems.wmr import WMRParameters
 from .bsmc import ESTIMATE_SIGNALS, GAIN_NAMES, BSMCGains, bsmc_terms, estimate_to_normal
 from .disturbance import disturbance_source
 from .estimators import (ESTIMATOR_INPUTS, HGO_GAIN_NAMES, HGO_PREFIX, HGO_STATES,
-                         estimate_output, hgo_initial_state, hgo_rhs, validate_hgo_gains)
+                         estimate_output, hgo_initial_state, hgo_injection,
+                         validate_hgo_gains)
 from .references import REF_SIGNALS, get_path, reference_generator
 
 __all__ = ["DerivedModel", "derived_plant", "derived_state_estimator",
            "derived_bsmc_controller", "derived_hgo_estimator", "derived_closed_loop",
            "simulate_derived",
-           "hgo_injection", "system_params", "CONTROLLER_OUTPUTS"]
+           "system_params", "CONTROLLER_OUTPUTS"]
 
 #: Outputs of :func:`derived_bsmc_controller` (those of ``bsmc_controller``).
 CONTROLLER_OUTPUTS = ("tau_r", "tau_l", "s1", "z", "s2", "D", "c1_margin")
 _DIAGNOSTICS = [0, 1, 2, 3, 10]  # s1, z, s2, D, c1_margin in bsmc.TERM_NAMES
-# hgo_rhs's injection terms do not depend on the nominal model (they read the
-# measured pose only); any valid WMR vector serves for the composition.
-_ANY_WMR = WMRParameters().array
 # β̄0 counts as singular where |det β̄0| <= this times max|β̄0 ij|² (scale-free).
 _BETA_RCOND = 1e-12
+# estimate_output maps ẑ to [x̂, ŷ, θ̂, v̂, ω̂] through wheel speeds and back, so
+# the parameters cancel; any valid WMR vector serves.
+_ANY_WMR = WMRParameters().array
 
 
 def _zero(expr) -> bool:
@@ -335,21 +336,6 @@ def derived_bsmc_controller(model: DerivedModel, gains: BSMCGains | None = None,
 
     return ct.nlsys(None, outfcn, name=name, inputs=list(ESTIMATE_SIGNALS + REF_SIGNALS),
                     outputs=list(CONTROLLER_OUTPUTS), params={**gains.to_params(), **prm0})
-
-
-def hgo_injection(zh, meas, gains) -> np.ndarray:
-    """The output-injection terms of the HGO (Eq. 72) alone.
-
-    ``hgo_rhs`` is the WMR model ``nf_rhs`` plus these terms; they read the
-    measured pose only, so subtracting ``nf_rhs`` at the same arguments
-    leaves them for any system whose outputs are the BSMC's (rounding
-    ≈ 1e-16 of the WMR model's size). A split ``hgo_rhs = nf_rhs +
-    hgo_injection`` in ``estimators.py`` would make this a plain call.
-    """
-    zh = np.ascontiguousarray(zh, dtype=float)
-    tau = np.zeros(2)
-    return (hgo_rhs(zh, np.ascontiguousarray(meas, dtype=float), tau, gains, _ANY_WMR)
-            - wmr_nf_rhs(zh, tau, tau, _ANY_WMR))
 
 
 def derived_hgo_estimator(model: DerivedModel, h11: float = 2.0, h12: float = 3.0,
