@@ -8,8 +8,10 @@ Run from the repository root::
 Each part runs in its own subprocess, so its peak memory (``ru_maxrss``) is
 its own. The machine may be shared: the baseline and the fast path are timed
 interleaved in the same process (both see the same load), and the report
-gives medians and the ratio of the medians, printed last. Results go to
-stdout and to ``benchmarks/results.md``.
+gives medians and the ratio of the medians, printed last; for the Monte
+Carlo it also gives the CPU time per draw and how many cores were busy
+(CPU time / wall time), which tells a loaded machine from a slow code.
+Results go to stdout and to ``benchmarks/results.md``.
 """
 
 from __future__ import annotations
@@ -63,10 +65,10 @@ def part_montecarlo(n: int, workers: int | None) -> dict:
     from nhcontrol.montecarlo import montecarlo
 
     before = _peak_mib()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     res = montecarlo(n, 0.2, "circle", "hgo", seed=0, workers=workers, progress=False)
-    wall = time.perf_counter() - start
-    return dict(n=n, workers=res.summary["settings"]["executor"], wall=wall,
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return dict(n=n, workers=res.summary["settings"]["executor"], wall=wall, cpu=cpu,
                 draws_per_s=n / wall, diverged=res.summary["n_diverged"],
                 peak_mib=_peak_mib(), peak_before_mib=before)
 
@@ -111,7 +113,8 @@ def report(sim: dict, mcs: list[dict], quick: bool) -> str:
     for mc in mcs:
         lines.append(f"| Monte Carlo, {mc['n']} draws x {T_FINAL:g} s, {mc['workers']} | "
                      f"{mc['wall']:.1f} s wall, {mc['draws_per_s']:.1f} draws/s, "
-                     f"{mc['diverged']} diverged |")
+                     f"{1e3 * mc['cpu'] / mc['n']:.0f} ms CPU per draw, "
+                     f"{mc['cpu'] / mc['wall']:.2f} cores busy, {mc['diverged']} diverged |")
         lines.append(f"| peak memory, Monte Carlo process ({mc['workers']}) | "
                      f"{mc['peak_mib']:.0f} MiB ({mc['peak_before_mib']:.0f} MiB after imports) |")
     lines.append(f"| **speed-up, python-control LSODA / fast path (medians)** | "
@@ -141,7 +144,8 @@ def main(argv=None) -> int:
            _child(["montecarlo", str(max(50, n_draws // 5)), "1"])]
     for mc in mcs:
         print(f"Monte Carlo {mc['n']} draws ({mc['workers']}): {mc['wall']:.1f} s, "
-              f"{mc['draws_per_s']:.1f} draws/s, peak {mc['peak_mib']:.0f} MiB")
+              f"{mc['draws_per_s']:.1f} draws/s, {mc['cpu'] / mc['wall']:.2f} cores busy, "
+              f"peak {mc['peak_mib']:.0f} MiB")
     text = report(sim, mcs, args.quick)
     (HERE / "results.md").write_text(text)
     print(f"wrote {HERE / 'results.md'}")

@@ -749,8 +749,13 @@ class FastLoop:
 
     @property
     def prm(self) -> tuple:
-        """The parameter tuple of :func:`loop_rhs`."""
-        return tuple(np.ascontiguousarray(a, dtype=float) for a in (
+        """The parameter tuple of :func:`loop_rhs`, freshly copied.
+
+        Copies, because compiled code counts references to an array
+        atomically: threads sharing one gains array fight over its counter
+        on every right-hand side (measured: 2 threads slower than 1).
+        """
+        return tuple(np.array(a, dtype=float) for a in (
             self.plant, self.disturbance, self.path, self.gains, self.nominal, self.estimator))
 
     def with_draw(self, plant: np.ndarray | None = None, phase: float | None = None) -> "FastLoop":
@@ -842,17 +847,17 @@ def fast_loop(setup) -> FastLoop:
 
 def integrate(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3):
     """Run :func:`solve` on a :class:`FastLoop`; returns ``(states, status, t_stop, counts)``."""
-    t = np.ascontiguousarray(timepts, dtype=float)
+    t = np.array(timepts, dtype=float)  # a private copy (see FastLoop.prm)
     if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
         raise ValueError("timepts must be at least two increasing times")
-    return solve(fl.codes, fl.prm, fl.x0.copy(), t, float(rtol), float(atol),
+    return solve(fl.codes.copy(), fl.prm, fl.x0.copy(), t, float(rtol), float(atol),
                  float(max_step), float(bound))
 
 
 def signals(fl: FastLoop, timepts, states) -> np.ndarray:
     """All :data:`SIGNALS` (rows) at the sample times (columns)."""
-    return _signals_series(np.ascontiguousarray(timepts, float), np.ascontiguousarray(states),
-                           fl.codes, fl.prm)
+    return _signals_series(np.array(timepts, float), np.ascontiguousarray(states),
+                           fl.codes.copy(), fl.prm)
 
 
 def run_fast(setup, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3):
