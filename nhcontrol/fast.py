@@ -19,8 +19,8 @@ step control), with its dense output for the sample times. Why BDF:
   sliding terms, slope gamma/mu = 1000 s^-1, coupled with the HGO, whose own
   poles are -300 +- 141j s^-1 for eps = 0.01). An explicit Runge-Kutta
   method is held to h < 3.3/900 s by stability: RK45 needs 61 000 right-hand
-  sides for the 30 s run, BDF about 7 400 (LSODA, which switches to BDF,
-  6 100).
+  sides for the 30 s run, this BDF about 7 800 (SciPy's BDF 7 400, LSODA,
+  which switches to BDF, 6 100).
 * The saturation sat(s/mu) makes the right-hand side only piecewise smooth.
   BDF's error estimate rejects and shrinks the step where a trajectory
   enters or leaves a boundary layer, and the Newton iteration re-evaluates
@@ -41,7 +41,6 @@ import functools
 import hashlib
 import math
 import os
-import sys
 from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
@@ -55,8 +54,8 @@ from .blocks.estimators import HGO_GAIN_NAMES, estimate_output, hgo_rhs
 from .blocks.references import N_REF, Path, flat_reference, get_path, sinusoid_path
 from .systems.wmr import PARAMETER_NAMES, plant_rhs, wheel_to_body
 
-__all__ = ["FastLoop", "fast_loop", "run_fast", "solve", "loop_rhs", "loop_signals",
-           "FAST_CONTROLLERS", "FAST_ESTIMATORS", "SIGNALS", "STATUS"]
+__all__ = ["FastLoop", "fast_loop", "run_fast", "integrate", "signals", "solve", "loop_rhs",
+           "loop_signals", "FAST_CONTROLLERS", "FAST_ESTIMATORS", "SIGNALS", "STATUS"]
 
 
 # --- compile cache that knows what it inlined ---------------------------------
@@ -759,12 +758,19 @@ class FastLoop:
             self.plant, self.disturbance, self.path, self.gains, self.nominal, self.estimator))
 
     def with_draw(self, plant: np.ndarray | None = None, phase: float | None = None) -> "FastLoop":
-        """The same loop with other true plant parameters and/or disturbance phase."""
+        """The same loop with other true plant parameters and/or disturbance phase.
+
+        State feedback follows the plant: :func:`~nhcontrol.simulate.build`
+        gives the pass-through estimator the true r, L (exact v, omega).
+        """
         dist = self.disturbance.copy()
         if phase is not None:
             dist[3] = phase
-        return replace(self, plant=self.plant if plant is None else np.asarray(plant, float),
-                       disturbance=dist)
+        if plant is None:
+            return replace(self, disturbance=dist)
+        plant = np.array(plant, dtype=float)
+        est = plant.copy() if self.codes[1] == EST_STATE else self.estimator
+        return replace(self, plant=plant, disturbance=dist, estimator=est)
 
 
 def _path_of(setup) -> Path:
@@ -868,7 +874,8 @@ def run_fast(setup, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3):
     control.TimeResponseData
         Outputs and states named as the python-control loop's, plus ``v``
         and ``omega``; ``resp.params`` holds the settings and
-        ``"fast_counts"`` (right-hand sides, Jacobians, LU factorizations).
+        ``"fast_counts"`` (right-hand sides, Jacobians, LU factorizations,
+        steps).
 
     Raises
     ------

@@ -236,7 +236,10 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
     setup = build(reference, controller, estimator, uncertainty=0.0, disturbance=disturbance)
     base = fast_loop(setup)
     timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
-    workers = max(1, int(workers or os.cpu_count() or 1))
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = int(workers or os.cpu_count() or 1)
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
     stride = max(1, int(round(trace_dt / dt)))
     tasks = _tasks(base, n, seed, uncertainty, setup.nominal, chunk_size, timepts,

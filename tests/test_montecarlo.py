@@ -46,13 +46,17 @@ def test_draws_are_uniform_in_the_band_and_streams_by_index():
                                   WMRParameters().sample(spawned, 0.2).array)
 
 
-def test_a_draw_is_the_python_control_loop_with_those_parameters():
-    """with_draw changes the same params the blocks read (plant_*, dist_phase)."""
-    setup = build("circle", estimator="hgo", uncertainty=0.0)
+@pytest.mark.parametrize("estimator", ["hgo", "state"])
+def test_a_draw_is_the_python_control_loop_with_those_parameters(estimator):
+    """with_draw changes the params the blocks read (plant_*, dist_phase; est_r, est_L:
+    state feedback is exact, as built by simulate.build)."""
+    setup = build("circle", estimator=estimator, uncertainty=0.0)
     plant, phase = draw_parameters(0, 1, 0.2)
     t = np.arange(0.0, 1.0 + 1e-9, 0.01)
     states, status, *_ = integrate(fast_loop(setup).with_draw(plant, phase), t, 1e-10, 1e-12)
     params = {f"plant_{n}": v for n, v in zip(PARAMETER_NAMES, plant)} | {"dist_phase": phase}
+    if estimator == "state":
+        params |= {"est_r": plant[0], "est_L": plant[2]}
     slow = ct.input_output_response(setup.loop, t, 0, setup.x0, params=params,
                                     solve_ivp_method="LSODA",
                                     solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-12, max_step=0.01))
@@ -112,7 +116,8 @@ def test_bad_input_is_one_line_and_exit_2(argv, match, capsys, tmp_path):
 
 
 @pytest.mark.parametrize("kwargs", [dict(n=1.5), dict(n=True), dict(n=2, chunk_size=0),
-                                    dict(n=2, executor="pool"), dict(n=2, seed=-1)])
+                                    dict(n=2, executor="pool"), dict(n=2, seed=-1),
+                                    dict(n=2, workers=0)])
 def test_api_rejects_bad_arguments(kwargs):
     with pytest.raises(ValueError):
         montecarlo(**kwargs)
