@@ -32,6 +32,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="per-wheel torque bound (globally bounded control); 'inf' for none "
                         "(default: none, 40 N m for posture under output feedback)")
     p.add_argument("--eps", type=positive_float, default=None, help="HGO epsilon")
+    p.add_argument("--method", default="LSODA", choices=["LSODA", "BDF", "Radau", "RK45", "fast"],
+                   help="solve_ivp method for python-control's solver (default LSODA), or "
+                        "'fast' for the compiled loop (same kernels, continuous time only)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR")
     p.add_argument("--animate", action="store_true",
@@ -48,7 +51,7 @@ def run(args) -> int:
                     estimator=args.estimator, uncertainty=args.uncertainty,
                     disturbance=args.disturbance, noise=args.noise, t_final=args.t_final,
                     x0=args.x0, xhat0=args.xhat0, seed=args.seed, tau_max=args.tau_max,
-                    eps=args.eps)
+                    eps=args.eps, method=args.method)
     summary = {"settings": resp.params, "metrics": metrics(resp, transient=min(5.0, resp.time[-1] / 2))}
     write_response_csv(resp, args.out / "trajectory.csv")
     write_json(summary, args.out / "summary.json")

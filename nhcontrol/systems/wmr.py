@@ -247,13 +247,13 @@ def nf_terms(z, p):
 def nf_rhs(z, tau, taud, p):
     """Normal-form dynamics (Eq. 60): η̇ = ξ1,2 ξ2,1, ξ̇i,1 = ξi,2, ξ̇i,2 = ᾱ + Γ̄ + β̄(τ − τd)."""
     alpha, gamma, beta = nf_terms(z, p)
-    acc = alpha + gamma + beta @ (tau - taud)
+    tr, tl = tau[0] - taud[0], tau[1] - taud[1]  # explicit 2x2 product: no BLAS call in the hot loop
     out = np.empty(5)
     out[0] = z[2] * z[3]
     out[1] = z[2]
-    out[2] = acc[0]
+    out[2] = alpha[0] + gamma[0] + beta[0, 0] * tr + beta[0, 1] * tl
     out[3] = z[4]
-    out[4] = acc[1]
+    out[4] = alpha[1] + gamma[1] + beta[1, 0] * tr + beta[1, 1] * tl
     return out
 
 
