@@ -37,10 +37,7 @@ names to codes and gain vectors.
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import math
-import os
 from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
@@ -58,82 +55,10 @@ __all__ = ["FastLoop", "fast_loop", "run_fast", "integrate", "signals", "solve",
            "loop_signals", "FAST_CONTROLLERS", "FAST_ESTIMATORS", "SIGNALS", "STATUS"]
 
 
-# --- compile cache that knows what it inlined ---------------------------------
-#
-# numba checks a cached function against its own source file only. The
-# functions below compile the blocks' kernels into themselves, so an edit of
-# bsmc.py would leave a stale (silently different) fast path behind. This
-# locator keys the cache of *this* module on the sources of every module whose
-# kernels it calls; it leaves every other cached function alone.
-
-def _kernel_sources(roots) -> set[str]:
-    """Source files of ``roots`` and of every numba function they call, transitively."""
-    from numba.core.dispatcher import Dispatcher
-    files, seen, stack = set(), set(), list(roots)
-    while stack:
-        disp = stack.pop()
-        if id(disp) in seen:
-            continue
-        seen.add(id(disp))
-        code = disp.py_func.__code__
-        files.add(os.path.abspath(code.co_filename))
-        codes = [code]
-        while codes:  # names used in the function and in its nested code objects
-            c = codes.pop()
-            codes += [k for k in c.co_consts if hasattr(k, "co_names")]
-            for name in c.co_names:
-                obj = disp.py_func.__globals__.get(name)
-                if isinstance(obj, Dispatcher):
-                    stack.append(obj)
-    return files
-
-
-_DEPENDENCIES = tuple(sorted(_kernel_sources(
-    (plant_rhs, wheel_to_body, disturbance_torque, sinusoid_path, flat_reference, hgo_rhs,
-     estimate_output, bsmc_law, bsmc_terms))
-    | {os.path.abspath(_kernel_module.__file__), os.path.abspath(__file__)}))
-
-
-@functools.lru_cache(maxsize=None)
-def _file_digest(path: str, mtime: float, size: int) -> bytes:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).digest()
-
-
-def _dependency_stamp() -> tuple:
-    out = []
-    for path in _DEPENDENCIES:
-        st = os.stat(path)
-        out.append(_file_digest(path, st.st_mtime, st.st_size))
-    return tuple(out)
-
-
-def _install_cache_locator() -> bool:
-    """Register the locator; False (no caching) if this numba has no such hook."""
-    try:
-        from numba.core import caching
-        base = getattr(caching, "InTreeCacheLocator", None) or caching._InTreeCacheLocator
-        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
-    except (ImportError, AttributeError):
-        return False
-
-    class _FastPathLocator(base):
-        @classmethod
-        def from_function(cls, py_func, py_file):
-            if os.path.abspath(py_file) != os.path.abspath(__file__):
-                return None
-            return super().from_function(py_func, py_file)
-
-        def get_source_stamp(self):
-            return _dependency_stamp()
-
-    if not any(c.__name__ == "_FastPathLocator" for c in impl._locator_classes):
-        impl._locator_classes.insert(0, _FastPathLocator)
-    return True
-
-
+# The compile cache is the package's (nhcontrol.kernel): stamped with a digest
+# of all sources, so the kernels this module inlines can never be stale.
 # nogil: a thread pool runs draws in parallel; error_model as in kernel.py.
-_jit = njit(cache=_install_cache_locator(), nogil=True, error_model="numpy")
+_jit = njit(cache=_kernel_module.CACHE, nogil=True, error_model="numpy")
 
 #: Everything :func:`loop_signals` computes, in order; a loop's outputs are picked by name.
 SIGNALS = ("x", "y", "theta", "omega_r", "omega_l", "x_ref", "y_ref", "theta_ref",

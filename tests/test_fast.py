@@ -95,10 +95,3 @@ def test_controller_without_a_kernel_is_a_clear_error():
     setup.settings["controller"] = "no-such-law"
     with pytest.raises(ValueError, match="compiled kernel"):
         fast.fast_loop(setup)
-
-
-def test_cache_is_keyed_on_the_kernels_it_inlines():
-    """An edit of a kernel module must invalidate the compiled fast path."""
-    names = {p.rsplit("/", 1)[-1] for p in fast._DEPENDENCIES}
-    assert {"wmr.py", "bsmc.py", "estimators.py", "references.py", "disturbance.py",
-            "kernel.py", "fast.py"} <= names
