@@ -18,8 +18,14 @@ Position loop Σ2 through the internal state (Eqs. 34–39, 62b–c)::
     φ3 = φ̇2 − ηe ω − k4 z,   s2 = e2,2 − φ3
     u2 = ξ̇2,2r + φ̇3 − z − γ2 sat(s2/μ2)
 
-With V5 = ½e1,1²… + ½ηe² + ½z² + ½s2² this gives, on the nominal model,
-V̇ = −k3 ηe² D G·… − k4 z² − γ2 s2 sat(s2/μ2) plus the ISS coupling from Σ1.
+With V2 = ½e1,1² + ½s1² and V5 = ½ηe² + ½z² + ½s2² this gives, on the
+nominal model (η̇e = ω e2,1 + e1,2 ξ2,1r, ω = D + s1)::
+
+    V̇2 = −k1 e1,1² − γ1 s1 sat(s1/μ1)
+    V̇5 = −k3 D G ηe² − k4 z² − γ2 s2 sat(s2/μ2) + ηe (s1 φ2 + e1,2 ξ2,1r)
+
+where D G = D²/(D² + δ²) (1 for δ = 0), and the last term is the coupling
+from Σ1, which vanishes as e1,1, s1 → 0 (the cascade argument of the paper).
 
 Reading of the printed Eq. 32: we use Khalil's form u = u_eq − γ sat(s/μ),
 with γ ≥ σ/(1 − a) + γ0; the factor (1 − a) is the worst-case shrink of
