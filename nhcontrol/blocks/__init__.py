@@ -1,5 +1,6 @@
 """python-control ``NonlinearIOSystem`` factories, one module per block kind."""
 
+from .backstepping import backstepping_controller
 from .estimators import ekf_estimator, hgo_estimator, state_estimator
 from .plant import wmr_plant
 from .sensors import sensor
@@ -9,6 +10,7 @@ _GENERIC = ("DerivedModel", "derived_plant", "derived_bsmc_controller", "derived
             "derived_state_estimator", "simulate_derived")
 
 __all__ = ["wmr_plant", "state_estimator", "hgo_estimator", "ekf_estimator", "sensor",
+           "backstepping_controller",
            *_GENERIC]
 
 

@@ -1,0 +1,327 @@
+"""Recursive integral backstepping: the comparison controller of the paper's [1].
+
+**A reconstruction.** The paper compares its BSMC with "the backstepping
+controller in reference [1]", most likely M. J. Rabbani and A. Y. Memon,
+*Trajectory Tracking and Stabilization of Nonholonomic Wheeled Mobile Robot
+Using Recursive Integral Backstepping Control*, Electronics 2021, 10(16),
+1992, whose full text is not available here. Its published description: the
+same MIMO nontriangular normal form, a standard integral backstepping
+controller for the orientation, then recursive integral backstepping driving
+the position error to zero, from nominal parameters, Lyapunov-based. We
+rebuild that on our normal form: the BSMC's virtual-control chain
+(:mod:`nhcontrol.blocks.bsmc`), with an integrator at the first step of each
+chain and linear damping where the BSMC has ``γ sat(s/μ)``; no robustifying
+switching term. Full derivation and Lyapunov argument: ``docs/backstepping.md``.
+
+Errors as in the BSMC (e1,1 = wrap(θ − θr), e1,2 = ω − ωr, ηe = η − ηr,
+e2,1, e2,2); block states χ1 = ∫ e1,1 dt, χ2 = ∫ ηe dt, both starting at 0.
+
+Heading loop Σ1::
+
+    φ1 = −k1 e1,1 − λ1 χ1,   s1 = e1,2 − φ1
+    u1 = ω̇r + φ̇1 − e1,1 − c1 s1 = ω̇r − k1 e1,2 − (1 + λ1) e1,1 − c1 s1
+
+Position loop Σ2 through the internal state::
+
+    D  = ωr + φ1                   the heading rate on s1 = 0
+    G  = D / (D² + δ²)             the BSMC's damped inverse of D
+    N  = k3 ηe + λ2 χ2
+    φ2 = −N G,   z = e2,1 − φ2
+    φ3 = φ̇2 − ηe ω − k4 z,   s2 = e2,2 − φ3
+    u2 = ξ̇2,2r + φ̇3 − z − c2 s2
+
+τ = β̄0⁻¹(u − ᾱ − Γ̄0) (Eq. 20). With λ1 = λ2 = 0 and c = γ/μ this is the
+BSMC's law inside its boundary layers; the integrators and the missing
+saturation are the differences.
+
+Derivatives kept: φ̇1, φ̇2, φ̈2 (inside φ̇3) and φ̇3 are exact time
+derivatives along the nominal feedback-linearized model (ω̇ = u1,
+ξ̇2,2 = u2, ξ̇2,1 = ξ2,2, η̇ = ω ξ2,1, χ̇ = [e1,1, ηe]) and the reference's
+own derivatives; nothing is dropped. ``tests/test_backstepping.py`` checks
+them against central differences along the nominal closed loop.
+
+Gain rule (:meth:`BacksteppingGains.from_bsmc`): k1, k3, k4, δ and the torque
+bound are the BSMC's; the damping c_i = γ_i/μ_i is the BSMC's boundary-layer
+slope, so both controllers have the same small-signal loop; the integral
+gains λ1 = k1²/4, λ2 = k3²/4 make each first step s² + k s + λ critically
+damped (real poles, the spirit of the paper's C2), the fastest integral
+action that adds no oscillation to the BSMC's pole at −k. Not tuned on
+simulations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import control as ct
+import numpy as np
+
+from ..kernel import kernel, wrap_angle
+from ..systems.wmr import WMRParameters, linearizing_torque, params_array
+from .bsmc import BSMCGains, estimate_to_normal
+from .references import REF_SIGNALS
+from .signals import ESTIMATE_SIGNALS
+
+__all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
+           "backstepping_terms", "damped_inverse", "BS_TERM_NAMES", "BS_STATES", "BS_PREFIX"]
+
+#: Intermediate quantities returned by :func:`backstepping_terms`, in order.
+BS_TERM_NAMES = ("s1", "z", "s2", "D", "phi1", "dphi1", "phi2", "dphi2", "phi3", "dphi3",
+                 "u1", "u2", "c1_margin")
+#: The block's states: the integrals of the heading error and of ηe.
+BS_STATES = ("chi_theta", "chi_eta")
+#: Parameter-name prefix of the block's gains (python-control merges params).
+BS_PREFIX = "ibs_"
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """Integral-backstepping design parameters.
+
+    Defaults are :meth:`from_bsmc` of the paper's tracking BSMC gains
+    (``BSMCGains()``): k1 = 3.5, k3 = 4, k4 = 20, c1 = 100, c2 = 1000,
+    λ1 = k1²/4, λ2 = k3²/4, δ = 0, no torque bound.
+
+    Parameters
+    ----------
+    k1, k3, k4 : float
+        Backstepping gains of the virtual controls φ1, φ2, φ3, finite > 0.
+    c1, c2 : float
+        Linear damping of the last step of each chain (s1, s2), finite > 0.
+    lam1, lam2 : float
+        Integral gains on ∫e1,1 and ∫ηe, finite >= 0 (0: plain backstepping).
+    delta : float
+        Damping of the inverse of D, finite >= 0 (0: 1/D).
+    tau_max : float
+        Per-wheel torque bound in N·m, > 0 (``inf``: none).
+
+    Raises
+    ------
+    ValueError
+        If a value is not a number or out of its range; the message names it.
+    """
+
+    k1: float = 3.5
+    k3: float = 4.0
+    k4: float = 20.0
+    c1: float = 100.0
+    c2: float = 1000.0
+    lam1: float = 3.5 ** 2 / 4
+    lam2: float = 4.0
+    delta: float = 0.0
+    tau_max: float = math.inf
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"backstepping gain {f.name} must be a number, got {v!r}") from None
+            if math.isnan(v):
+                raise ValueError(f"backstepping gain {f.name} is NaN")
+            object.__setattr__(self, f.name, v)
+        for name in ("k1", "k3", "k4", "c1", "c2"):
+            _check(name, getattr(self, name), "finite and > 0", lambda v: 0 < v < math.inf)
+        for name in ("lam1", "lam2", "delta"):
+            _check(name, getattr(self, name), "finite and >= 0", lambda v: 0 <= v < math.inf)
+        _check("tau_max", self.tau_max, "> 0 (inf: no bound)", lambda v: v > 0)
+
+    @classmethod
+    def from_bsmc(cls, gains: BSMCGains, **overrides) -> "BacksteppingGains":
+        """The documented gain rule: the same loop as the BSMC inside its boundary layers.
+
+        k1, k3, k4, δ, τmax are copied; c_i = γ_i/μ_i; λ1 = k1²/4, λ2 = k3²/4
+        (critically damped first steps). ``overrides`` replace single values.
+        """
+        base = dict(k1=gains.k1, k3=gains.k3, k4=gains.k4, c1=gains.gamma1 / gains.mu1,
+                    c2=gains.gamma2 / gains.mu2, lam1=gains.k1 ** 2 / 4, lam2=gains.k3 ** 2 / 4,
+                    delta=gains.delta, tau_max=gains.tau_max)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def posture(cls, **overrides) -> "BacksteppingGains":
+        """:meth:`from_bsmc` of the paper's posture BSMC gains (``BSMCGains.posture()``)."""
+        return cls.from_bsmc(BSMCGains.posture(), **overrides)
+
+    @property
+    def array(self) -> np.ndarray:
+        """Kernel gain vector, in field order."""
+        return np.array([getattr(self, f.name) for f in fields(self)])
+
+    def to_params(self, prefix: str = BS_PREFIX) -> dict[str, float]:
+        return {f"{prefix}{k}": v for k, v in asdict(self).items()}
+
+
+GAIN_NAMES = tuple(f.name for f in fields(BacksteppingGains))
+
+
+def _check(name, value, what, ok):
+    if not ok(value):
+        raise ValueError(f"backstepping gain {name} must be {what}, got {value!r}")
+
+
+@kernel
+def damped_inverse(D, delta):
+    """G = D/(D² + δ²) and its first two derivatives with respect to D.
+
+    Returns zeros where D = δ = 0 (no value; C1 violated): python-control
+    probes static blocks with zero inputs, and one NaN would poison the loop.
+    """
+    den = D * D + delta * delta
+    if not den > 0.0:
+        return 0.0, 0.0, 0.0
+    G = D / den
+    dG = (delta * delta - D * D) / (den * den)
+    d2G = 2.0 * D * (D * D - 3.0 * delta * delta) / (den * den * den)
+    return G, dG, d2G
+
+
+@kernel
+def backstepping_terms(chi, est, ref, g):
+    """Auxiliary inputs, integrator rates and intermediate signals.
+
+    Parameters
+    ----------
+    chi : array (2,)
+        Integrator states ``[∫e1,1, ∫ηe]``.
+    est : array (5,)
+        Estimate ``[x, y, θ, v, ω]``.
+    ref : array (11,)
+        Reference vector (order of ``REF_SIGNALS``).
+    g : array
+        ``BacksteppingGains.array``.
+
+    Returns
+    -------
+    terms : array (13,)
+        Values in the order of :data:`BS_TERM_NAMES`.
+    dchi : array (2,)
+        ``[e1,1, ηe]``, the integrator rates.
+    """
+    k1, k3, k4, c1, c2, lam1, lam2, delta = g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7]
+    zs = estimate_to_normal(est)
+    eta, w, xi21, xi22 = zs[0], zs[2], zs[3], zs[4]
+    wr, eta_r, xi21r, xi22r = ref[4], ref[5], ref[6], ref[7]
+    dwr, ddwr, dxi22r = ref[8], ref[9], ref[10]
+
+    # Σ1: integral backstepping on the heading (χ̇1 = e11)
+    e11 = wrap_angle(zs[1] - ref[2])
+    e12 = w - wr
+    phi1 = -k1 * e11 - lam1 * chi[0]
+    dphi1 = -k1 * e12 - lam1 * e11
+    s1 = e12 - phi1
+    u1 = dwr + dphi1 - e11 - c1 * s1
+
+    # Σ2: derivatives along the nominal model (ω̇ = u1, ξ̇21 = ξ22, χ̇2 = ηe)
+    ee = eta - eta_r
+    dee = w * xi21 - wr * xi21r
+    ddee = u1 * xi21 + w * xi22 - dwr * xi21r - wr * xi22r
+    D = wr + phi1
+    dD = dwr + dphi1
+    ddD = ddwr - k1 * (u1 - dwr) - lam1 * e12
+    G, G1, G2 = damped_inverse(D, delta)
+    dG = G1 * dD
+    ddG = G2 * dD * dD + G1 * ddD
+    N = k3 * ee + lam2 * chi[1]
+    dN = k3 * dee + lam2 * ee
+    ddN = k3 * ddee + lam2 * dee
+
+    phi2 = -N * G
+    dphi2 = -(dN * G + N * dG)
+    ddphi2 = -(ddN * G + 2.0 * dN * dG + N * ddG)
+    z = (xi21 - xi21r) - phi2
+    e22 = xi22 - xi22r
+    dz = e22 - dphi2
+    phi3 = dphi2 - ee * w - k4 * z
+    dphi3 = ddphi2 - dee * w - ee * u1 - k4 * dz
+    s2 = e22 - phi3
+    u2 = dxi22r + dphi3 - z - c2 * s2
+
+    out = np.empty(13)
+    out[0], out[1], out[2], out[3] = s1, z, s2, D
+    out[4], out[5], out[6], out[7], out[8], out[9] = phi1, dphi1, phi2, dphi2, phi3, dphi3
+    out[10], out[11] = u1, u2
+    out[12] = abs(wr) - abs(wr - D)  # C1 analogue: D keeps the sign of ωr while > 0
+    dchi = np.empty(2)
+    dchi[0], dchi[1] = e11, ee
+    return out, dchi
+
+
+@kernel
+def backstepping_law(chi, est, ref, g, p0):
+    """Wheel torques ``[τr, τl]`` (saturated at ``g[8]``) and integrator rates.
+
+    Parameters
+    ----------
+    chi, est, ref, g
+        As in :func:`backstepping_terms`.
+    p0 : array (5,)
+        Nominal parameters ``[r, m, L, d, I]``.
+
+    Returns
+    -------
+    tau : array (2,)
+    dchi : array (2,)
+    """
+    terms, dchi = backstepping_terms(chi, est, ref, g)
+    tau = linearizing_torque(terms[10:12], estimate_to_normal(est), p0)
+    tmax = g[8]
+    tau[0] = min(tmax, max(-tmax, tau[0]))
+    tau[1] = min(tmax, max(-tmax, tau[1]))
+    return tau, dchi
+
+
+def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
+                            nominal: WMRParameters | None = None,
+                            name: str = "controller") -> ct.NonlinearIOSystem:
+    """The integral backstepping controller as a ``NonlinearIOSystem``.
+
+    Parameters
+    ----------
+    gains : BacksteppingGains or BSMCGains, optional
+        BSMC gains are converted by :meth:`BacksteppingGains.from_bsmc`, so
+        ``simulate(controller="backstepping")`` compares like with like.
+        Default: ``from_bsmc(BSMCGains())``. Becomes params ``ibs_k1`` …
+    nominal : WMRParameters, optional
+        The nominal model (params ``ctrl_r`` …).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States ``chi_theta, chi_eta`` (integrals, start at 0); inputs the
+        estimate and reference signals; outputs ``tau_r, tau_l`` and the
+        diagnostics ``s1, z, s2, D, c1_margin`` (as named by the BSMC; s1, s2
+        are the last-step errors here, not sliding variables).
+    """
+    if isinstance(gains, BSMCGains):
+        gains = BacksteppingGains.from_bsmc(gains)
+    gains = gains or BacksteppingGains()
+    nominal = nominal or WMRParameters()
+    g0, p0 = gains.array, nominal.array
+    n_est = len(ESTIMATE_SIGNALS)
+
+    def updfcn(t, x, u, params):
+        terms, dchi = backstepping_terms(x, u[:n_est], u[n_est:], _gain_array(params, g0))
+        return dchi
+
+    def outfcn(t, x, u, params):
+        g = _gain_array(params, g0)
+        est, ref = u[:n_est], u[n_est:]
+        terms, _ = backstepping_terms(x, est, ref, g)
+        tau, _ = backstepping_law(x, est, ref, g, params_array(params, "ctrl_", p0))
+        return np.concatenate((tau, terms[[0, 1, 2, 3, 12]]))
+
+    return ct.nlsys(updfcn, outfcn, name=name, states=list(BS_STATES),
+                    inputs=list(ESTIMATE_SIGNALS + REF_SIGNALS),
+                    outputs=["tau_r", "tau_l", "s1", "z", "s2", "D", "c1_margin"],
+                    params={**gains.to_params(), **nominal.to_params("ctrl_")})
+
+
+def _gain_array(params, default):
+    if not params:
+        return default
+    return np.array([params.get(BS_PREFIX + n, default[i]) for i, n in enumerate(GAIN_NAMES)])
