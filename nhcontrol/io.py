@@ -15,6 +15,12 @@ __all__ = ["atomic_path", "write_text", "write_json", "write_csv", "write_respon
            "save_figure"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success.
@@ -27,6 +33,7 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 is for the temp file only
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -275,7 +275,10 @@ def _run_sampled(setup, timepts, bound):
     Ts = setup.loop.dt
     steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
     with np.errstate(all="ignore"):
-        resp = ct.input_output_response(setup.loop, steps, 0, setup.x0)
+        try:
+            resp = ct.input_output_response(setup.loop, steps, 0, setup.x0)
+        except ValueError as exc:  # a kernel refusing overflowed values mid-run
+            raise SimulationError(f"sampled-data run failed (the state overflowed): {exc}") from None
     bad = ~np.all(np.isfinite(resp.states), axis=0) | (
         np.max(np.abs(resp.states[:2]), axis=0) > bound)
     if bad.any():

@@ -57,3 +57,12 @@ def test_failed_run_leaves_earlier_results_untouched(tmp_path):
                  "--tau-max", "inf", "--out", str(out)]) == 2  # diverges (HGO peaking, no torque bound)
     assert (out / "trajectory.csv").read_bytes() == before
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_result_files_get_the_users_usual_permissions(tmp_path):
+    import os
+    from nhcontrol.io import write_json
+    path = write_json({"a": 1}, tmp_path / "r.json")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask

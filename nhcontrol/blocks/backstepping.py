@@ -59,7 +59,7 @@ import numpy as np
 
 from ..kernel import kernel, wrap_angle
 from ..systems.wmr import WMRParameters, linearizing_torque, params_array
-from .bsmc import BSMCGains, estimate_to_normal
+from .bsmc import BSMCGains, damped_inverse, estimate_to_normal
 from .references import REF_SIGNALS
 from .signals import ESTIMATE_SIGNALS
 
@@ -162,22 +162,6 @@ GAIN_NAMES = tuple(f.name for f in fields(BacksteppingGains))
 def _check(name, value, what, ok):
     if not ok(value):
         raise ValueError(f"backstepping gain {name} must be {what}, got {value!r}")
-
-
-@kernel
-def damped_inverse(D, delta):
-    """G = D/(D² + δ²) and its first two derivatives with respect to D.
-
-    Returns zeros where D = δ = 0 (no value; C1 violated): python-control
-    probes static blocks with zero inputs, and one NaN would poison the loop.
-    """
-    den = D * D + delta * delta
-    if not den > 0.0:
-        return 0.0, 0.0, 0.0
-    G = D / den
-    dG = (delta * delta - D * D) / (den * den)
-    d2G = 2.0 * D * (D * D - 3.0 * delta * delta) / (den * den * den)
-    return G, dG, d2G
 
 
 @kernel

@@ -156,6 +156,22 @@ def estimate_to_normal(est):
 
 
 @kernel
+def damped_inverse(D, delta):
+    """G = D/(D² + δ²) and its first two derivatives with respect to D.
+
+    Returns zeros where D = δ = 0 (no value; C1 violated): python-control
+    probes static blocks with zero inputs, and one NaN would poison the loop.
+    """
+    den = D * D + delta * delta
+    if not den > 0.0:
+        return 0.0, 0.0, 0.0
+    G = D / den
+    dG = (delta * delta - D * D) / (den * den)
+    d2G = 2.0 * D * (D * D - 3.0 * delta * delta) / (den * den * den)
+    return G, dG, d2G
+
+
+@kernel
 def bsmc_terms(est, ref, g):
     """The BSMC's auxiliary inputs and intermediate signals (see module docstring).
 
@@ -192,16 +208,7 @@ def bsmc_terms(est, ref, g):
     D = wr - k1 * e11
     dD = dwr - k1 * e12
     ddD = ddwr - k1 * (u1 - dwr)
-    den = D * D + delta * delta
-    if den > 0.0:
-        G = D / den
-        dG_dD = (delta * delta - D * D) / (den * den)
-        d2G_dD2 = 2.0 * D * (D * D - 3.0 * delta * delta) / (den * den * den)
-    else:
-        # D = δ = 0: the paper's 1/D has no value (C1 violated, reported by
-        # c1_margin). Return a finite law: python-control probes static
-        # blocks with zero inputs, and one NaN would poison the whole loop.
-        G = dG_dD = d2G_dD2 = 0.0
+    G, dG_dD, d2G_dD2 = damped_inverse(D, delta)
     dG = dG_dD * dD
     ddG = d2G_dD2 * dD * dD + dG_dD * ddD
 
