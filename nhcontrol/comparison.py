@@ -200,12 +200,14 @@ def comparison_data(processes: int = 1, horizons: dict[str, float] | None = None
     horizons : dict, optional
         t_final per reference (shorter runs for smoke tests).
     """
+    from tqdm.auto import tqdm
     specs = comparison_runs(horizons)
+    bar = dict(total=len(specs), desc="comparison runs", unit="run")
     if processes > 1:
         with ProcessPoolExecutor(max_workers=processes) as pool:
-            results = list(pool.map(run_one, specs))
+            results = list(tqdm(pool.map(run_one, specs), **bar))
     else:
-        results = [run_one(s) for s in specs]
+        results = [run_one(s) for s in tqdm(specs, **bar)]
     by_key = {r.spec.key: r for r in results}
     return Comparison(by_key, metrics_rows(by_key), _figures(by_key))
 

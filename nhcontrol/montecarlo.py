@@ -353,7 +353,6 @@ def _band(ax, t, data, color, label):
 def _figures(res: MonteCarloResult) -> dict:
     import warnings
 
-    from . import plotting  # noqa: F401  (selects the Agg backend)
     import matplotlib.pyplot as plt
 
     t, tr, s = res.trace_time, res.traces, res.summary["settings"]

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")  # figures are written to files; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+# No backend is forced: headless machines fall back to Agg by themselves, and
+# a notebook keeps its inline backend.
+import matplotlib.pyplot as plt
+import numpy as np
 
 __all__ = ["plot_run", "signal"]
 

@@ -130,7 +130,7 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
         from .blocks.estimators import ekf_estimator, hgo_estimator, hgo_initial_state
         from .blocks.sensors import sensor
         hat = _pose(scenario.xhat0 if xhat0 is None else xhat0, "xhat0")
-        blocks["sensor"] = sensor(noise_std=noise, seed=seed)
+        blocks["sensor"] = sensor(noise_std=noise, seed=seed, Ts=sample_time)
         if estimator == "hgo":
             sc = scenario if not path.is_posture else get_scenario("posture")
             h11, h12, h21, h22 = sc.observer
@@ -142,7 +142,10 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
             blocks["estimator"] = ekf_estimator(sample_time, p0=nominal, xhat0=hat,
                                                 meas_std=max(noise, 1e-3))
             x_est0 = blocks["estimator"].initial_state
-    if estimator == "ekf" or sample_time_given:
+    # Noise is a sampled signal (constant over 1 ms cells): a continuous solver
+    # would have to step at 1 ms anyway, so noisy runs use the sampled loop
+    # (same result, tens of times faster).
+    if estimator == "ekf" or sample_time_given or noise:
         # python-control interconnects only blocks of one time base: the
         # sampled-data loop holds every input over Ts and integrates each
         # continuous block's own dynamics by RK4 (nhcontrol.sampled)
@@ -196,8 +199,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
         HGO ε (default the paper's 0.01).
     sample_time : float, optional
         Run the whole loop sampled at this period [s] (zero-order hold, RK4
-        on each block's own dynamics); the EKF always runs sampled, default
-        1 ms. Default: the continuous-time loop.
+        on each block's own dynamics); the EKF and runs with measurement
+        noise always run sampled, default 1 ms. Default: the continuous-time
+        loop.
     dt : float
         Output sample time [s].
     method, rtol, atol, max_step
@@ -228,8 +232,6 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     if not (math.isfinite(t_final) and t_final > 0):
         raise ValueError(f"t_final must be a finite positive time, got {t_final!r}")
     timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
-    if noise:
-        max_step = min(max_step, 1e-3)  # the sensor's noise is constant over 1 ms cells
     resp = run_loop(setup, timepts, method=method, rtol=rtol, atol=atol, max_step=max_step,
                     bound=bound)
     return resp

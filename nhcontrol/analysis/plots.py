@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import warnings
 
-import matplotlib
+# No backend is forced: headless machines fall back to Agg by themselves, and
+# a notebook keeps its inline backend.
+import control as ct
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")  # figures go to files
-import control as ct  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .margins import frequency_grid  # noqa: E402
+from .margins import frequency_grid
 
 __all__ = ["plot_hgo_poles", "plot_closed_loop_poles", "plot_bode", "plot_nyquist",
            "plot_margins_vs_eps", "plot_heading"]
