@@ -41,7 +41,7 @@ import numpy as np
 from .blocks.backstepping import BacksteppingGains
 from .io import save_figure, write_json, write_text
 from .metrics import metrics
-from .plotting import plt, signal
+from .plotting import finish_figure, plt, signal
 from .scenarios import get_scenario
 from .simulate import SimulationError, simulate
 
@@ -307,7 +307,7 @@ def tracking_figure(runs: dict[str, RunResult], title: str):
     for a in (ax[0, 0], ax[0, 1], ax[1, 0]):
         a.legend(fontsize=7, loc="lower left")
     _torques(ax[1, 1], runs, "(d) wheel torques")
-    return _finish(fig, ax.flat, title)
+    return finish_figure(fig, ax.flat, title)
 
 
 def _frame(ax, resp, margin=1.0):
@@ -345,15 +345,7 @@ def posture_figure(runs: dict[str, RunResult], title: str):
     ax[1].set(xlabel="t [s]", ylabel="m, m, rad (symlog)", title="(b) pose")
     ax[1].legend(fontsize=7)
     _torques(ax[2], runs, "(c) wheel torques")
-    return _finish(fig, ax.flat, title)
-
-
-def _finish(fig, axes, title):
-    for a in axes:
-        a.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig
+    return finish_figure(fig, ax.flat, title)
 
 
 # --- table ---------------------------------------------------------------------

@@ -24,7 +24,7 @@ import numpy as np
 
 from .io import save_figure, write_json, write_text
 from .metrics import metrics
-from .plotting import plt, signal
+from .plotting import finish_figure, plt, signal
 from .scenarios import get_scenario
 from .simulate import simulate
 from .systems.wmr import WMRParameters
@@ -67,14 +67,6 @@ def _velocities(ax, sfb, ofb):
     ax.legend(ncol=2)
 
 
-def _finish(fig, axes, title):
-    for a in axes:
-        a.grid(True, alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig
-
-
 def fig4(sfb, ofb):
     """Figure 4 layout: circle, SFB vs OFB (a) paths (b) x-error (c) v, ω (d) estimation errors."""
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
@@ -89,7 +81,7 @@ def fig4(sfb, ofb):
     ax[0, 1].legend()
     _velocities(ax[1, 0], sfb, ofb)
     _estimation_errors(ax[1, 1], ofb)
-    return _finish(fig, ax.flat, "Fig. 4: circle tracking, state vs output feedback "
+    return finish_figure(fig, ax.flat, "Fig. 4: circle tracking, state vs output feedback "
                    "(+20 % parameters, disturbance)")
 
 
@@ -114,7 +106,7 @@ def fig6(sfb, ofb):
     ax[1, 1].plot(t, signal(ofb, "omega") - signal(ofb, "omega_hat"), label=r"$e_\omega$")
     ax[1, 1].set(xlabel="t [s]", title="(d) estimation errors (OFB)", ylim=(-1, 1))
     ax[1, 1].legend(ncol=2)
-    return _finish(fig, ax.flat, "Fig. 6: posture stabilization, state vs output feedback "
+    return finish_figure(fig, ax.flat, "Fig. 6: posture stabilization, state vs output feedback "
                    "(+20 % parameters, disturbance, torque bound 40 N m under OFB)")
 
 

@@ -7,12 +7,21 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["plot_run", "signal"]
+__all__ = ["plot_run", "signal", "finish_figure"]
 
 
 def signal(resp, name: str) -> np.ndarray:
     """One named output of a ``TimeResponseData``."""
     return resp.outputs[resp.output_labels.index(name)]
+
+
+def finish_figure(fig, axes, title):
+    """Grid on every axis, a title, a tight layout; returns ``fig``."""
+    for a in axes:
+        a.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
 
 
 def _wrap(a):

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..kernel import kernel, wrap_angle
 from ..systems.wmr import WMRParameters, linearizing_torque, params_array
-from .bsmc import BSMCGains, damped_inverse, estimate_to_normal
+from .bsmc import BSMCGains, coerce_gains, damped_inverse, estimate_to_normal
 from .references import REF_SIGNALS
 from .signals import ESTIMATE_SIGNALS
 
@@ -113,16 +113,7 @@ class BacksteppingGains:
     tau_max: float = math.inf
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(
-                    f"backstepping gain {f.name} must be a number, got {v!r}") from None
-            if math.isnan(v):
-                raise ValueError(f"backstepping gain {f.name} is NaN")
-            object.__setattr__(self, f.name, v)
+        coerce_gains(self, "backstepping")
         for name in ("k1", "k3", "k4", "c1", "c2"):
             _check(name, getattr(self, name), "finite and > 0", lambda v: 0 < v < math.inf)
         for name in ("lam1", "lam2", "delta"):

@@ -67,6 +67,19 @@ __all__ = ["BSMCGains", "bsmc_controller", "bsmc_law", "bsmc_terms", "ESTIMATE_S
 TERM_NAMES = ("s1", "z", "s2", "D", "phi2", "dphi2", "phi3", "dphi3", "u1", "u2", "c1_margin")
 
 
+def coerce_gains(gains, what: str) -> None:
+    """Every field of a frozen gains dataclass to float; a non-number or NaN raises."""
+    for f in fields(gains):
+        v = getattr(gains, f.name)
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} gain {f.name} must be a number, got {v!r}") from None
+        if math.isnan(v):
+            raise ValueError(f"{what} gain {f.name} is NaN")
+        object.__setattr__(gains, f.name, v)
+
+
 @dataclass(frozen=True)
 class BSMCGains:
     """BSMC design parameters (defaults: the paper's tracking set, Section 8).
@@ -101,15 +114,7 @@ class BSMCGains:
     tau_max: float = math.inf
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"BSMC gain {f.name} must be a number, got {v!r}") from None
-            object.__setattr__(self, f.name, v)
-            if math.isnan(v):
-                raise ValueError(f"BSMC gain {f.name} is NaN")
+        coerce_gains(self, "BSMC")
         for name in ("k1", "k3", "k4", "gamma1", "gamma2", "mu1", "mu2", "tau_max"):
             if not getattr(self, name) > 0 or (name != "tau_max" and math.isinf(getattr(self, name))):
                 raise ValueError(f"BSMC gain {name} must be finite and > 0, got {getattr(self, name)!r}")
