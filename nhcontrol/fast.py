@@ -745,11 +745,12 @@ def fast_loop(setup) -> FastLoop:
         a controller without a compiled kernel, a user-defined path.
     """
     s, prm = setup.settings, dict(setup.loop.params)
+    if s.get("noise"):
+        raise ValueError("the fast path has no measurement noise; use method='LSODA' "
+                         "(noisy runs use the sampled-data loop)")
     if setup.loop.isdtime(strict=True):
         raise ValueError("the fast path runs the continuous-time loop; a sampled-data loop "
                          "(sample_time, the EKF) needs the python-control path")
-    if s.get("noise"):
-        raise ValueError("the fast path has no measurement noise; use method='LSODA'")
     if s["estimator"] not in FAST_ESTIMATORS:
         raise ValueError(f"the fast path runs the estimators {', '.join(FAST_ESTIMATORS)}, "
                          f"not {s['estimator']!r}")
