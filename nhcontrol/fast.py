@@ -45,6 +45,8 @@ import numpy as np
 from numba import njit
 
 from . import kernel as _kernel_module
+from .blocks.backstepping import BS_PREFIX, backstepping_law, backstepping_terms
+from .blocks.backstepping import GAIN_NAMES as BS_GAIN_NAMES
 from .blocks.bsmc import GAIN_NAMES, bsmc_law, bsmc_terms
 from .blocks.disturbance import disturbance_torque
 from .blocks.estimators import HGO_GAIN_NAMES, estimate_output, hgo_rhs
@@ -73,7 +75,7 @@ REF_POSTURE, REF_SINUSOID = 0, 1
 # Estimator: which estimate feeds the controller.
 EST_STATE, EST_HGO = 0, 1
 # Controller: which law computes the torques.
-CTRL_BSMC = 0
+CTRL_BSMC, CTRL_BACKSTEPPING = 0, 1
 
 #: Integrator outcomes (``solve`` status codes).
 STATUS = {0: "ok", 1: "step size too small", 2: "position left the box", 3: "NaN in the state"}
@@ -117,6 +119,8 @@ def _control(code, xc, est, ref, g, p0):
     (``if code == CTRL_X: return law(xc, est, ref, g, p0)``), one in
     :func:`_diagnostics`, and an entry in :data:`FAST_CONTROLLERS`.
     """
+    if code == CTRL_BACKSTEPPING:
+        return backstepping_law(xc, est, ref, g, p0)
     return bsmc_law(est, ref, g, p0), np.empty(0)  # CTRL_BSMC: static
 
 
@@ -127,6 +131,9 @@ def _diagnostics(code, xc, est, ref, g):
     if code == CTRL_BSMC:
         terms = bsmc_terms(est, ref, g)
         out[0], out[1], out[2], out[3], out[4] = terms[0], terms[1], terms[2], terms[3], terms[10]
+    elif code == CTRL_BACKSTEPPING:
+        terms, _ = backstepping_terms(xc, est, ref, g)
+        out[0], out[1], out[2], out[3], out[4] = terms[0], terms[1], terms[2], terms[3], terms[12]
     return out
 
 
@@ -629,6 +636,7 @@ def _bsmc_gains(params: Mapping[str, float]) -> np.ndarray:
 #: Controller block name -> (dispatch code, gain vector from the loop's params).
 FAST_CONTROLLERS: dict[str, tuple[int, Callable[[Mapping[str, float]], np.ndarray]]] = {
     "bsmc": (CTRL_BSMC, _bsmc_gains),
+    "backstepping": (CTRL_BACKSTEPPING, lambda params: _vec(params, BS_PREFIX, BS_GAIN_NAMES)),
 }
 #: Estimators the fast path runs (the EKF is sampled-data, see nhcontrol.sampled).
 FAST_ESTIMATORS = {"state": EST_STATE, "hgo": EST_HGO}

@@ -152,7 +152,8 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
         blocks = {k: sampled(b, sample_time) for k, b in blocks.items()}
     loop = closed_loop(**blocks)
     wr0, wl0 = body_to_wheel(0.0, 0.0, true.array)
-    x_init = np.concatenate(([*pose0, wr0, wl0], x_est0))
+    # controller states (the backstepping's integrators) start at zero
+    x_init = np.concatenate(([*pose0, wr0, wl0], x_est0, np.zeros(blocks["controller"].nstates)))
     settings = dict(reference=path.name, controller=controller, estimator=estimator,
                     uncertainty=uncertainty if not isinstance(uncertainty, WMRParameters) else None,
                     disturbance=bool(disturbance), noise=noise, x0=list(pose0), seed=seed,

@@ -95,3 +95,15 @@ def test_controller_without_a_kernel_is_a_clear_error():
     setup.settings["controller"] = "no-such-law"
     with pytest.raises(ValueError, match="compiled kernel"):
         fast.fast_loop(setup)
+
+
+@pytest.mark.parametrize("reference, estimator", [("circle", "state"), ("circle", "hgo")])
+def test_backstepping_on_the_fast_path_matches_python_control(reference, estimator):
+    """The controller with states (its integrators) runs compiled too."""
+    setup = build(reference, controller="backstepping", estimator=estimator)
+    t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    tight = dict(rtol=1e-10, atol=1e-12, max_step=0.01)
+    ref = run_loop(setup, t, method="LSODA", **tight)
+    got = run_loop(setup, t, method="fast", **tight)
+    assert got.output_labels == ref.output_labels
+    np.testing.assert_allclose(got.states[:, -1], ref.states[:, -1], rtol=1e-6, atol=1e-6)
