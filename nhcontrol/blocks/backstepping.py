@@ -59,12 +59,12 @@ import numpy as np
 
 from ..kernel import kernel, wrap_angle
 from ..systems.wmr import WMRParameters, linearizing_torque, params_array
-from .bsmc import BSMCGains, coerce_gains, damped_inverse, estimate_to_normal
+from .bsmc import BSMCGains, coerce_gains, estimate_to_normal, position_chain
 from .references import REF_SIGNALS
 from .signals import ESTIMATE_SIGNALS
 
 __all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
-           "backstepping_terms", "damped_inverse", "BS_TERM_NAMES", "BS_STATES", "BS_PREFIX"]
+           "backstepping_terms", "BS_TERM_NAMES", "BS_STATES", "BS_PREFIX"]
 
 #: Intermediate quantities returned by :func:`backstepping_terms`, in order.
 BS_TERM_NAMES = ("s1", "z", "s2", "D", "phi1", "dphi1", "phi2", "dphi2", "phi3", "dphi3",
@@ -198,21 +198,10 @@ def backstepping_terms(chi, est, ref, g):
     D = wr + phi1
     dD = dwr + dphi1
     ddD = ddwr - k1 * (u1 - dwr) - lam1 * e12
-    G, G1, G2 = damped_inverse(D, delta)
-    dG = G1 * dD
-    ddG = G2 * dD * dD + G1 * ddD
-    N = k3 * ee + lam2 * chi[1]
-    dN = k3 * dee + lam2 * ee
-    ddN = k3 * ddee + lam2 * dee
-
-    phi2 = -N * G
-    dphi2 = -(dN * G + N * dG)
-    ddphi2 = -(ddN * G + 2.0 * dN * dG + N * ddG)
-    z = (xi21 - xi21r) - phi2
     e22 = xi22 - xi22r
-    dz = e22 - dphi2
-    phi3 = dphi2 - ee * w - k4 * z
-    dphi3 = ddphi2 - dee * w - ee * u1 - k4 * dz
+    phi2, dphi2, z, phi3, dphi3 = position_chain(
+        k3 * ee + lam2 * chi[1], k3 * dee + lam2 * ee, k3 * ddee + lam2 * dee,
+        D, dD, ddD, delta, ee, dee, xi21 - xi21r, e22, w, u1, k4)
     s2 = e22 - phi3
     u2 = dxi22r + dphi3 - z - c2 * s2
 

@@ -61,7 +61,7 @@ from ..kernel import kernel, wrap_angle
 from .signals import ESTIMATE_SIGNALS
 
 __all__ = ["BSMCGains", "bsmc_controller", "bsmc_law", "bsmc_terms", "ESTIMATE_SIGNALS",
-           "TERM_NAMES", "wrap_angle", "check_c1", "c2_margin"]
+           "TERM_NAMES", "wrap_angle", "check_c1", "c2_margin", "damped_inverse", "position_chain"]
 
 #: Intermediate quantities returned by :func:`bsmc_terms`, in order.
 TERM_NAMES = ("s1", "z", "s2", "D", "phi2", "dphi2", "phi3", "dphi3", "u1", "u2", "c1_margin")
@@ -177,6 +177,32 @@ def damped_inverse(D, delta):
 
 
 @kernel
+def position_chain(N, dN, ddN, D, dD, ddD, delta, ee, dee, e21, e22, w, u1, k4):
+    """The position loop's virtual controls and their exact derivatives.
+
+    φ2 = −N G(D) with the damped inverse G, z = e2,1 − φ2,
+    φ3 = φ̇2 − ηe ω − k4 z, given N (k3 ηe, plus an integral term for the
+    backstepping controller), D and their first two time derivatives along
+    the nominal model, and ηe, η̇e, e2,1, e2,2, ω, u1 (= ω̇).
+
+    Returns
+    -------
+    phi2, dphi2, z, phi3, dphi3 : float
+    """
+    G, G1, G2 = damped_inverse(D, delta)
+    dG = G1 * dD
+    ddG = G2 * dD * dD + G1 * ddD
+    phi2 = -N * G
+    dphi2 = -(dN * G + N * dG)
+    ddphi2 = -(ddN * G + 2.0 * dN * dG + N * ddG)
+    z = e21 - phi2
+    dz = e22 - dphi2
+    phi3 = dphi2 - ee * w - k4 * z
+    dphi3 = ddphi2 - dee * w - ee * u1 - k4 * dz
+    return phi2, dphi2, z, phi3, dphi3
+
+
+@kernel
 def bsmc_terms(est, ref, g):
     """The BSMC's auxiliary inputs and intermediate signals (see module docstring).
 
@@ -213,19 +239,9 @@ def bsmc_terms(est, ref, g):
     D = wr - k1 * e11
     dD = dwr - k1 * e12
     ddD = ddwr - k1 * (u1 - dwr)
-    G, dG_dD, d2G_dD2 = damped_inverse(D, delta)
-    dG = dG_dD * dD
-    ddG = d2G_dD2 * dD * dD + dG_dD * ddD
-
-    phi2 = -k3 * ee * G
-    dphi2 = -k3 * (dee * G + ee * dG)
-    ddphi2 = -k3 * (ddee * G + 2.0 * dee * dG + ee * ddG)
-    e21 = xi21 - xi21r
     e22 = xi22 - xi22r
-    z = e21 - phi2
-    dz = e22 - dphi2
-    phi3 = dphi2 - ee * w - k4 * z
-    dphi3 = ddphi2 - dee * w - ee * u1 - k4 * dz
+    phi2, dphi2, z, phi3, dphi3 = position_chain(
+        k3 * ee, k3 * dee, k3 * ddee, D, dD, ddD, delta, ee, dee, xi21 - xi21r, e22, w, u1, k4)
     s2 = e22 - phi3
     u2 = dxi22r + dphi3 - z - g2 * sat(s2 / mu2)
 
