@@ -52,7 +52,7 @@ def _backstepping(gains, nominal, **_):
 
 
 CONTROLLERS = {"bsmc": _bsmc, "backstepping": _backstepping}
-ESTIMATORS = ("state", "hgo", "ekf")
+ESTIMATORS = ("state", "hgo", "ehgo", "ekf")
 
 
 @dataclass
@@ -124,20 +124,27 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
         from .blocks.estimators import state_estimator
         blocks["estimator"] = state_estimator(true)  # exact (v, ω): true r, L
         if noise:
-            raise ValueError("measurement noise needs an estimator (hgo or ekf); "
+            raise ValueError("measurement noise needs an estimator (hgo, ehgo or ekf); "
                              "the state estimator passes the true state through")
     else:
-        from .blocks.estimators import ekf_estimator, hgo_estimator, hgo_initial_state
+        from .blocks.estimators import ehgo_estimator, ekf_estimator, extended_gains, hgo_estimator
         from .blocks.sensors import sensor
         hat = _pose(scenario.xhat0 if xhat0 is None else xhat0, "xhat0")
         blocks["sensor"] = sensor(noise_std=noise, seed=seed, Ts=sample_time)
-        if estimator == "hgo":
+        if estimator in ("hgo", "ehgo"):
             sc = scenario if not path.is_posture else get_scenario("posture")
             h11, h12, h21, h22 = sc.observer
             e = sc.eps if eps is None else eps
-            blocks["estimator"] = hgo_estimator(h11=h11, h12=h12, h21=h21, h22=h22, eps1=e,
-                                                eps2=e, L_eta=sc.L_eta, p0=nominal)
-            x_est0 = hgo_initial_state(hat, nominal)
+            if estimator == "hgo":
+                blocks["estimator"] = hgo_estimator(h11=h11, h12=h12, h21=h21, h22=h22, eps1=e,
+                                                    eps2=e, L_eta=sc.L_eta, p0=nominal,
+                                                    xhat0=hat)
+            else:  # the same pairs, each times (s + sqrt(hi2)): one state more, no retuning
+                (a11, a12, a13), (a21, a22, a23) = extended_gains(h11, h12), extended_gains(h21, h22)
+                blocks["estimator"] = ehgo_estimator(a11, a12, a13, a21, a22, a23, eps1=e,
+                                                     eps2=e, L_eta=sc.L_eta, p0=nominal,
+                                                     xhat0=hat)
+            x_est0 = blocks["estimator"].initial_state
         else:
             blocks["estimator"] = ekf_estimator(sample_time, p0=nominal, xhat0=hat,
                                                 meas_std=max(noise, 1e-3))
@@ -172,9 +179,11 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     reference : {"circle", "lemniscate", "posture"} or Path
         What to track; ``"posture"`` stabilizes the pose (0, 0, 0).
     controller : {"bsmc", "backstepping"}
-    estimator : {"state", "hgo", "ekf"}
+    estimator : {"state", "hgo", "ehgo", "ekf"}
         ``"state"`` feeds the true state back; ``"hgo"`` the full-order
-        high-gain observer driven by the measured pose; ``"ekf"`` the
+        high-gain observer driven by the measured pose; ``"ehgo"`` the
+        extended HGO (the same gains plus a disturbance estimate per
+        channel, :func:`~nhcontrol.blocks.estimators.ehgo_estimator`); ``"ekf"`` the
         filterpy extended Kalman filter, in a sampled-data loop.
     uncertainty : float or WMRParameters
         True parameters = nominal × (1 + uncertainty) (the paper: ±0.2), or
@@ -197,7 +206,7 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
         default none, except the scenario's ``ofb_tau_max`` under output
         feedback (40 N·m for the posture; ``math.inf`` switches it off).
     eps : float, optional
-        HGO ε (default the paper's 0.01).
+        HGO (and extended HGO) ε (default the paper's 0.01).
     sample_time : float, optional
         Run the whole loop sampled at this period [s] (zero-order hold, RK4
         on each block's own dynamics); the EKF and runs with measurement

@@ -1,4 +1,4 @@
-"""Estimators: state pass-through, the paper's full-order HGO, a filterpy EKF.
+"""Estimators: state pass-through, the paper's full-order HGO, an extended HGO, a filterpy EKF.
 
 Every estimator block outputs the same five signals,
 ``x_hat, y_hat, theta_hat, v_hat, omega_hat`` (:data:`ESTIMATE_SIGNALS`), so
@@ -8,12 +8,15 @@ swapping estimators changes one block of the diagram and nothing else.
   feedback); inputs are the plant states.
 * :func:`hgo_estimator` - the full-order high-gain observer of Eq. 72,
   continuous time; inputs ``x_meas, y_meas, theta_meas, tau_r, tau_l``.
+* :func:`ehgo_estimator` - an extended high-gain observer (Khalil): the HGO
+  plus one state per channel, σ̂i, for what the nominal model misses in
+  ξ̇i,2 (the disturbance and the parameter error), same inputs.
 * :func:`ekf_estimator` - a discrete-time extended Kalman filter (filterpy)
   at sample time ``Ts``, same inputs; it can only run in a sampled-data loop
   (see :mod:`nhcontrol.sampled`).
 
 The model equations come from :mod:`nhcontrol.systems.wmr`; the kernels here
-(:func:`hgo_rhs`, :func:`estimate_output`, :func:`plant_step`,
+(:func:`hgo_rhs`, :func:`ehgo_rhs`, :func:`estimate_output`, :func:`plant_step`,
 :func:`plant_step_jacobian`, :func:`ekf_process_noise`, :func:`wrap_angle`;
 numba, :data:`nhcontrol.kernel.kernel`) only add the observer terms, so the
 compiled fast path can call them too.
@@ -53,8 +56,18 @@ __all__ = [
     "XHAT0_TRACKING",
     "XHAT0_POSTURE",
     "EKF_PREFIX",
+    "EHGO_STATES",
+    "EHGO_GAIN_NAMES",
+    "EHGO_PREFIX",
+    "EHGO_TRACKING",
+    "EHGO_POSTURE",
     "hgo_rhs",
     "hgo_injection",
+    "ehgo_rhs",
+    "output_errors",
+    "extended_gains",
+    "validate_ehgo_gains",
+    "ehgo_estimator",
     "estimate_output",
     "plant_step",
     "plant_step_jacobian",
@@ -72,6 +85,9 @@ ESTIMATOR_INPUTS = MEAS_SIGNALS + ("tau_r", "tau_l")
 HGO_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
 HGO_GAIN_NAMES = ("h11", "h12", "h21", "h22", "eps1", "eps2", "L_eta")
 HGO_PREFIX = "hgo_"
+EHGO_STATES = HGO_STATES + ("sigma1_hat", "sigma2_hat")
+EHGO_GAIN_NAMES = ("a11", "a12", "a13", "a21", "a22", "a23", "eps1", "eps2", "L_eta")
+EHGO_PREFIX = "ehgo_"
 EKF_PREFIX = "ekf_"
 STATE_PREFIX = "est_"
 
@@ -115,6 +131,23 @@ def hgo_rhs(zh, meas, tau, gains, p0):
 
 
 @kernel
+def output_errors(zh, meas):
+    """Measured minus estimated ``[ζ − η̂, y1 − ξ̂1,1, y2 − ξ̂2,1]``.
+
+    ζ = η, y1 = θ and y2 = ξ2,1 are functions of the pose only: the
+    normal-form map at zero wheel speeds gives them without re-typing the
+    formulas (the parameters only scale the wheel speeds, so any positive
+    vector serves).
+    """
+    pose = np.zeros(5)
+    pose[0], pose[1], pose[2] = meas[0], meas[1], meas[2]
+    zm = normal_form(pose, np.ones(5))
+    out = np.empty(3)
+    out[0], out[1], out[2] = zm[0] - zh[0], zm[1] - zh[1], zm[3] - zh[3]
+    return out
+
+
+@kernel
 def hgo_injection(zh, meas, gains):
     """The output-injection terms of Eq. 72 alone (they read the measured pose only).
 
@@ -123,20 +156,55 @@ def hgo_injection(zh, meas, gains):
     """
     h11, h12, h21, h22 = gains[0], gains[1], gains[2], gains[3]
     eps1, eps2, l_eta = gains[4], gains[5], gains[6]
-    # ζ = η, y1 = θ, y2 = ξ2,1 are functions of the pose only: the normal-form
-    # map at zero wheel speeds gives them without re-typing the formulas (the
-    # parameters only scale the wheel speeds, so any positive vector serves).
-    pose = np.zeros(5)
-    pose[0], pose[1], pose[2] = meas[0], meas[1], meas[2]
-    zm = normal_form(pose, np.ones(5))
-    e1 = zm[1] - zh[1]
-    e2 = zm[3] - zh[3]
+    e = output_errors(zh, meas)
+    e1, e2 = e[1], e[2]
     out = np.empty(5)
-    out[0] = l_eta * (zm[0] - zh[0])
+    out[0] = l_eta * e[0]
     out[1] = h11 / eps1 * e1
     out[2] = h12 / (eps1 * eps1) * e1
     out[3] = h21 / eps2 * e2
     out[4] = h22 / (eps2 * eps2) * e2
+    return out
+
+
+@kernel
+def ehgo_rhs(zh, meas, tau, gains, p0):
+    """Extended high-gain observer: the HGO plus σ̂i, the unmodelled part of ξ̇i,2.
+
+    Parameters
+    ----------
+    zh : array (7,)
+        ``[eta_hat, xi11_hat, xi12_hat, xi21_hat, xi22_hat, sigma1_hat,
+        sigma2_hat]``: the normal-form estimate, then the estimates of
+        σ = ξ̇·,2 − (ᾱ + Γ̄0 + β̄0 τ), all that the nominal model does not
+        know (−β̄ τd and the parameter error).
+    meas, tau, p0
+        As in :func:`hgo_rhs`.
+    gains : array (9,)
+        ``[a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta]``.
+
+    Returns
+    -------
+    array (7,)
+        ξ̂̇i,1 = ξ̂i,2 + (ai,1/εi) ei, ξ̂̇i,2 = [nominal model]i + σ̂i +
+        (ai,2/εi²) ei, σ̂̇i = (ai,3/εi³) ei with ei = yi − ξ̂i,1, and η̂̇ as
+        in Eq. 72. The error of channel i has the characteristic polynomial
+        s³ + ai,1 s²/εi + ai,2 s/εi² + ai,3/εi³; what is left unknown is only
+        σ̇i, so the velocity error is ε² (ai,1/ai,3) |σ̇i| instead of the
+        HGO's ε (hi,1/hi,2) |σi|.
+    """
+    a11, a12, a13, a21, a22, a23 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+    eps1, eps2, l_eta = gains[6], gains[7], gains[8]
+    e = output_errors(zh, meas)
+    out = np.empty(7)
+    out[:5] = nf_rhs(zh[:5], tau, np.zeros(2), p0)
+    out[0] += l_eta * e[0]
+    out[1] += a11 / eps1 * e[1]
+    out[2] += zh[5] + a12 / (eps1 * eps1) * e[1]
+    out[3] += a21 / eps2 * e[2]
+    out[4] += zh[6] + a22 / (eps2 * eps2) * e[2]
+    out[5] = a13 / (eps1 * eps1 * eps1) * e[1]
+    out[6] = a23 / (eps2 * eps2 * eps2) * e[2]
     return out
 
 
@@ -251,6 +319,43 @@ def validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta) -> np.ndarray:
     return np.array([g[k] for k in HGO_GAIN_NAMES])
 
 
+def extended_gains(h1: float, h2: float, rho: float | None = None) -> tuple[float, float, float]:
+    """Coefficients of (s² + h1 s + h2)(s + ρ): a pair's roots plus one real root.
+
+    The default ρ = √h2 (the pair's natural frequency) keeps the pair's
+    bandwidth, so an extended observer built from the paper's gains differs
+    from the paper's HGO by its extra state only, not by a retuning.
+    """
+    rho = math.sqrt(h2) if rho is None else rho
+    return (h1 + rho, h2 + h1 * rho, h2 * rho)
+
+
+def validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta) -> np.ndarray:
+    """Check the extended observer's gains and return the kernel vector.
+
+    Raises
+    ------
+    ValueError
+        If a gain is not finite; if s³ + ai,1 s² + ai,2 s + ai,3 is not
+        Hurwitz (Routh: ai,1 > 0, ai,3 > 0 and ai,1 ai,2 > ai,3); if εi ≤ 0
+        or Lη ≤ 0.
+    """
+    g = dict(zip(EHGO_GAIN_NAMES, (a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)))
+    g = {k: _finite(f"EHGO gain {k}", v) for k, v in g.items()}
+    for i in (1, 2):
+        a1, a2, a3 = g[f"a{i}1"], g[f"a{i}2"], g[f"a{i}3"]
+        if not (a1 > 0 and a3 > 0 and a1 * a2 > a3):
+            raise ValueError(
+                f"EHGO gains a{i}1={a1!r}, a{i}2={a2!r}, a{i}3={a3!r}: s^3 + a{i}1 s^2 + "
+                f"a{i}2 s + a{i}3 is not Hurwitz (needs a{i}1 > 0, a{i}3 > 0 and "
+                f"a{i}1 a{i}2 > a{i}3)")
+        if not g[f"eps{i}"] > 0:
+            raise ValueError(f"EHGO gain eps{i} must be > 0, got {g[f'eps{i}']!r}")
+    if not g["L_eta"] > 0:
+        raise ValueError(f"EHGO gain L_eta must be > 0, got {g['L_eta']!r}")
+    return np.array([g[k] for k in EHGO_GAIN_NAMES])
+
+
 def _pose_guess(xhat0: Sequence[float]) -> np.ndarray:
     """(x, y, θ[, v, ω]) guess as a checked 5-vector [x, y, θ, v, ω]."""
     guess = np.asarray(xhat0, dtype=float).ravel()
@@ -321,14 +426,14 @@ def state_estimator(params: WMRParameters | None = None,
                     params={f"{STATE_PREFIX}r": params.r, f"{STATE_PREFIX}L": params.L})
 
 
-def _hgo_gains(prm: Mapping[str, float], default: np.ndarray) -> np.ndarray:
+def _gains(prm: Mapping[str, float], default: np.ndarray, prefix: str, names, validate):
     """Gain vector from a params dict; overrides are validated (cheap, per call)."""
     if not prm:
         return default
-    g = np.array([prm.get(HGO_PREFIX + k, default[i]) for i, k in enumerate(HGO_GAIN_NAMES)])
+    g = np.array([prm.get(prefix + k, default[i]) for i, k in enumerate(names)])
     if np.array_equal(g, default):
         return default
-    return validate_hgo_gains(*g)
+    return validate(*g)
 
 
 def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: float = 11.0,
@@ -386,7 +491,8 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
     z0 = hgo_initial_state(xhat0, p0)
 
     def updfcn(t, zh, u, prm):
-        return hgo_rhs(zh, u[:3], u[3:5], _hgo_gains(prm, gains),
+        return hgo_rhs(zh, u[:3], u[3:5],
+                       _gains(prm, gains, HGO_PREFIX, HGO_GAIN_NAMES, validate_hgo_gains),
                        params_array(prm, HGO_PREFIX, pdefault))
 
     def outfcn(t, zh, u, prm):
@@ -427,6 +533,93 @@ class _WMRFilter(ExtendedKalmanFilter):
         # filterpy's default is the linear x ← F x + B u; the covariance
         # step P ← F P Fᵀ + Q (in predict) uses the F set by the caller.
         self.x = plant_step(self.x, u, self._p, self._dt)
+
+
+def _extended(hgo: Mapping[str, float]) -> dict[str, float]:
+    """Extended-observer gains from HGO gains by :func:`extended_gains`."""
+    out = {}
+    for i in (1, 2):
+        out |= dict(zip((f"a{i}1", f"a{i}2", f"a{i}3"),
+                        extended_gains(hgo[f"h{i}1"], hgo[f"h{i}2"])))
+    return out | {k: hgo[k] for k in ("eps1", "eps2", "L_eta")}
+
+
+#: Extended-observer gains from the paper's HGO gains (:func:`extended_gains`).
+EHGO_TRACKING = _extended(HGO_TRACKING)
+EHGO_POSTURE = _extended(HGO_POSTURE)
+
+
+def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING["a12"],
+                   a13: float = EHGO_TRACKING["a13"], a21: float = EHGO_TRACKING["a21"],
+                   a22: float = EHGO_TRACKING["a22"], a23: float = EHGO_TRACKING["a23"],
+                   eps1: float = 0.01, eps2: float = 0.01, L_eta: float = 5.0, *,
+                   p0: WMRParameters | None = None,
+                   xhat0: Sequence[float] = XHAT0_TRACKING,
+                   name: str = "estimator") -> ct.NonlinearIOSystem:
+    """Extended high-gain observer (Khalil): the HGO plus a disturbance estimate per channel.
+
+    The HGO's model misses σ = −β̄ τd + (parameter error) in ξ̇2, and its
+    velocity estimates carry ε (hi,1/hi,2) σ (see
+    :mod:`nhcontrol.outputfeedback`). This observer estimates σ as a third
+    state of each chain, so only σ̇ is unknown to it and the velocity error
+    drops to ε² (ai,1/ai,3) |σ̇|: at the paper's ε, 3 rad/s disturbance
+    and gains from :func:`extended_gains`, about 30× smaller. Same inputs
+    and outputs as :func:`hgo_estimator`: it swaps in for the HGO.
+
+    Parameters
+    ----------
+    a11, a12, a13, a21, a22, a23 : float
+        Channel polynomials s³ + ai,1 s² + ai,2 s + ai,3, Hurwitz. Defaults
+        :data:`EHGO_TRACKING`, the paper's tracking pairs times (s + √hi,2);
+        ``ehgo_estimator(**EHGO_POSTURE)`` for posture.
+    eps1, eps2 : float
+        High-gain parameters εi > 0 (channel i's error poles are the roots
+        of its polynomial divided by εi).
+    L_eta : float
+        Internal-observer gain Lη > 0.
+    p0, xhat0, name
+        As in :func:`hgo_estimator`; σ̂ starts at 0.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Continuous time; inputs ``x_meas, y_meas, theta_meas, tau_r, tau_l``;
+        states ``eta_hat … xi22_hat, sigma1_hat, sigma2_hat``; outputs
+        ``x_hat, y_hat, theta_hat, v_hat, omega_hat``; params
+        ``ehgo_a11 … ehgo_L_eta`` and the nominal model ``ehgo_r … ehgo_I``.
+
+    Raises
+    ------
+    ValueError
+        Non-Hurwitz polynomial, εi ≤ 0, Lη ≤ 0, non-finite gains or a
+        non-finite initial estimate.
+
+    Notes
+    -----
+    The estimates peak harder than the HGO's (σ̂ by ≈ 1/ε² times the
+    initial error): keep the controller's torque bound on where the HGO
+    needs it. The σ̂ states are not fed to the controller; the BSMC rejects
+    the disturbance itself once its velocity estimates are right.
+    """
+    gains = validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)
+    p0 = p0 or WMRParameters()
+    pdefault = p0.array
+    z0 = np.concatenate([hgo_initial_state(xhat0, p0), np.zeros(2)])
+
+    def updfcn(t, zh, u, prm):
+        return ehgo_rhs(zh, u[:3], u[3:5],
+                        _gains(prm, gains, EHGO_PREFIX, EHGO_GAIN_NAMES, validate_ehgo_gains),
+                        params_array(prm, EHGO_PREFIX, pdefault))
+
+    def outfcn(t, zh, u, prm):
+        return estimate_output(zh[:5], params_array(prm, EHGO_PREFIX, pdefault))
+
+    params = {EHGO_PREFIX + k: float(v) for k, v in zip(EHGO_GAIN_NAMES, gains)}
+    params |= p0.to_params(EHGO_PREFIX)
+    sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(ESTIMATOR_INPUTS),
+                   states=list(EHGO_STATES), outputs=list(ESTIMATE_SIGNALS), params=params)
+    sys.initial_state = z0
+    return sys
 
 
 def ekf_initial_state(xhat0: Sequence[float] = XHAT0_TRACKING,
