@@ -4,7 +4,7 @@ python-control evaluates an interconnected system in Python: every call of
 the right-hand side walks the blocks, re-solves their outputs and copies
 arrays. Here the same loop is one numba function, :func:`loop_rhs`, that calls
 the *same* kernels the blocks call (``plant_rhs``, ``disturbance_torque``,
-``sinusoid_path`` + ``flat_reference``, ``hgo_rhs`` + ``estimate_output``,
+``sinusoid_path`` + ``flat_reference``, ``hgo_rhs`` / ``ehgo_rhs`` + ``estimate_output``,
 ``bsmc_law``); only the wiring between them lives here. The configuration
 is read from a :class:`~nhcontrol.simulate.LoopSetup` (its merged block
 ``params`` and its reference block), so both paths run the same loop.
@@ -49,7 +49,8 @@ from .blocks.backstepping import BS_PREFIX, backstepping_law, backstepping_terms
 from .blocks.backstepping import GAIN_NAMES as BS_GAIN_NAMES
 from .blocks.bsmc import GAIN_NAMES, bsmc_law, bsmc_terms
 from .blocks.disturbance import disturbance_torque
-from .blocks.estimators import HGO_GAIN_NAMES, estimate_output, hgo_rhs
+from .blocks.estimators import (EHGO_GAIN_NAMES, EHGO_PREFIX, EHGO_STATES, HGO_GAIN_NAMES,
+                                HGO_PREFIX, HGO_STATES, estimate_output, ehgo_rhs, hgo_rhs)
 from .blocks.references import N_REF, Path, flat_reference, get_path, sinusoid_path
 from .systems.wmr import PARAMETER_NAMES, plant_rhs, wheel_to_body
 
@@ -73,7 +74,9 @@ N_PLANT = 5
 # Codes of the compiled dispatch. Reference: how the path is generated.
 REF_POSTURE, REF_SINUSOID = 0, 1
 # Estimator: which estimate feeds the controller.
-EST_STATE, EST_HGO = 0, 1
+EST_STATE, EST_HGO, EST_EHGO = 0, 1, 2
+#: Number of estimator states, by estimator code.
+_EST_STATES = (0, len(HGO_STATES), len(EHGO_STATES))
 # Controller: which law computes the torques.
 CTRL_BSMC, CTRL_BACKSTEPPING = 0, 1
 
@@ -95,7 +98,9 @@ def _reference(code, t, pp):
 
 @_jit
 def _n_estimator_states(code):
-    return 5 if code == EST_HGO else 0
+    if code == EST_HGO:
+        return 5
+    return 7 if code == EST_EHGO else 0
 
 
 @_jit
@@ -103,6 +108,8 @@ def _estimate(code, xe, xp, ep):
     """The estimator block's output ``[x, y, theta, v, omega]``."""
     if code == EST_HGO:
         return estimate_output(xe, ep[7:])
+    if code == EST_EHGO:
+        return estimate_output(xe[:5], ep[9:])
     # state feedback: the pass-through block, wheel speeds to (v, omega)
     v, w = wheel_to_body(xp[3], xp[4], ep)
     est = np.empty(5)
@@ -164,6 +171,8 @@ def loop_rhs(t, x, codes, prm):
     if codes[1] == EST_HGO:
         # noise-free sensor: the observer measures the plant's pose
         out[N_PLANT:ne] = hgo_rhs(x[N_PLANT:ne], xp[:3], tau, ep[:7], ep[7:])
+    elif codes[1] == EST_EHGO:
+        out[N_PLANT:ne] = ehgo_rhs(x[N_PLANT:ne], xp[:3], tau, ep[:9], ep[9:])
     out[ne:] = dxc
     return out
 
@@ -639,7 +648,9 @@ FAST_CONTROLLERS: dict[str, tuple[int, Callable[[Mapping[str, float]], np.ndarra
     "backstepping": (CTRL_BACKSTEPPING, lambda params: _vec(params, BS_PREFIX, BS_GAIN_NAMES)),
 }
 #: Estimators the fast path runs (the EKF is sampled-data, see nhcontrol.sampled).
-FAST_ESTIMATORS = {"state": EST_STATE, "hgo": EST_HGO}
+FAST_ESTIMATORS = {"state": EST_STATE, "hgo": EST_HGO, "ehgo": EST_EHGO}
+#: Observer code -> (params prefix, gain names): its parameter vector is gains then nominal model.
+_OBSERVER_PARAMS = {EST_HGO: (HGO_PREFIX, HGO_GAIN_NAMES), EST_EHGO: (EHGO_PREFIX, EHGO_GAIN_NAMES)}
 
 
 @dataclass(frozen=True)
@@ -659,7 +670,7 @@ class FastLoop:
     path, gains, nominal, estimator : array
         Path parameters, controller gains, controller's nominal model,
         estimator parameters (``state``: ``[r, m, L, d, I]`` for wheel speeds
-        to (v, omega); ``hgo``: the gains then the nominal model).
+        to (v, omega); ``hgo``, ``ehgo``: the gains then the nominal model).
     x0 : array
         Initial closed-loop state.
     state_labels, output_labels : tuple of str
@@ -725,10 +736,10 @@ def _reference_code(path: Path) -> int:
                      f"reference {path.name!r} needs method='LSODA'")
 
 
-def _check_layout(setup, estimator):
+def _check_layout(setup, est_code):
     """The compiled loop expects states and outputs in the python-control loop's order."""
     labels = list(setup.loop.state_labels)
-    n_est = 5 if estimator == "hgo" else 0
+    n_est = _EST_STATES[est_code]
     blocks = [lab.split("_", 1)[0] for lab in labels]
     expected = ["plant"] * 5 + ["estimator"] * n_est
     if blocks[:5 + n_est] != expected or any(b != "controller" for b in blocks[5 + n_est:]):
@@ -765,12 +776,13 @@ def fast_loop(setup) -> FastLoop:
     if s["controller"] not in FAST_CONTROLLERS:
         raise ValueError(f"controller {s['controller']!r} has no compiled kernel yet "
                          f"(fast path: {', '.join(FAST_CONTROLLERS)}); use method='LSODA'")
-    _check_layout(setup, s["estimator"])
+    est_code = FAST_ESTIMATORS[s["estimator"]]
+    _check_layout(setup, est_code)
     path = _path_of(setup)
     ctrl_code, gains_of = FAST_CONTROLLERS[s["controller"]]
-    est_code = FAST_ESTIMATORS[s["estimator"]]
-    if est_code == EST_HGO:
-        est = np.concatenate([_vec(prm, "hgo_", HGO_GAIN_NAMES), _vec(prm, "hgo_", PARAMETER_NAMES)])
+    if est_code in _OBSERVER_PARAMS:
+        prefix, names = _OBSERVER_PARAMS[est_code]
+        est = np.concatenate([_vec(prm, prefix, names), _vec(prm, prefix, PARAMETER_NAMES)])
     else:  # the pass-through block converts wheel speeds with est_r, est_L
         est = setup.true_params.array
         est[0], est[2] = prm.get("est_r", est[0]), prm.get("est_L", est[2])

@@ -13,6 +13,16 @@ observer turns an unknown input d into the estimation error
 0.27 m/s for the tracking gains, 0.17 m/s for the posture gains at
 ε = 0.01, and linear in ε. :func:`velocity_error_bound` is that formula;
 ``tests/test_outputfeedback.py`` checks it on trajectories.
+
+The extended HGO (:func:`~nhcontrol.blocks.estimators.ehgo_estimator`)
+estimates d itself, so only ḋ is unknown to it and
+
+    |v − v̂| ≈ ε² (a2,1 / a2,3) · ω_d · 2 P4,0 · |τd|
+
+(ω_d = 3 rad/s, the disturbance frequency): 3.8 mm/s for the tracking
+gains, 4.5 mm/s for posture, quadratic in ε. With it the output-feedback
+loop recovers the state-feedback errors (Freidovich and Khalil's
+performance recovery), the paper's Table 2 values included.
 """
 
 from __future__ import annotations
@@ -25,12 +35,13 @@ import numpy as np
 from .io import save_figure, write_json, write_text
 from .metrics import metrics
 from .plotting import finish_figure, plt, signal
+from .blocks.estimators import extended_gains
 from .scenarios import get_scenario
 from .simulate import simulate
 from .systems.wmr import WMRParameters
 
-__all__ = ["velocity_error_bound", "fig4", "fig6", "table2", "eps_scaling",
-           "output_feedback_figures", "PAPER_TABLE2"]
+__all__ = ["velocity_error_bound", "fig4", "fig6", "table2", "posture_table", "eps_scaling",
+           "eps_scaling_figure", "output_feedback_figures", "PAPER_TABLE2", "POSTURE_RUNS"]
 
 #: The paper's Table 2 claims for its output-feedback circle run.
 PAPER_TABLE2 = {"position_error_m": 0.001, "convergence_time_s": 2.0,
@@ -38,17 +49,41 @@ PAPER_TABLE2 = {"position_error_m": 0.001, "convergence_time_s": 2.0,
 
 
 def velocity_error_bound(scenario: str = "circle", eps: float | None = None,
-                         amplitude: float = 5.0, nominal: WMRParameters | None = None) -> float:
-    """Predicted steady amplitude of |v − v̂| of the HGO under τd (module docstring)."""
+                         amplitude: float = 5.0, nominal: WMRParameters | None = None,
+                         estimator: str = "hgo", frequency: float = 3.0) -> float:
+    """Predicted steady amplitude of |v − v̂| under τd (module docstring).
+
+    Parameters
+    ----------
+    scenario : str
+        Whose observer gains (``circle``/``lemniscate``: tracking, ``posture``).
+    eps : float, optional
+        Default the scenario's ε.
+    amplitude, frequency : float
+        Of τd = amplitude · sin(frequency · t) on both wheels [N m, rad/s].
+    nominal : WMRParameters, optional
+    estimator : {"hgo", "ehgo"}
+        The paper's HGO (linear in ε) or the extended HGO (quadratic in ε).
+    """
     sc = get_scenario(scenario)
     eps = sc.eps if eps is None else eps
     _, _, h21, h22 = sc.observer
-    return eps * h21 / h22 * 2 * (nominal or WMRParameters()).P4 * amplitude
+    d = 2 * (nominal or WMRParameters()).P4 * amplitude
+    if estimator == "hgo":
+        return eps * h21 / h22 * d
+    if estimator == "ehgo":
+        a1, _, a3 = extended_gains(h21, h22)
+        return eps**2 * a1 / a3 * frequency * d
+    raise ValueError(f"estimator must be 'hgo' or 'ehgo', got {estimator!r}")
 
 
-def _pair(reference, **kw):
-    """State feedback and HGO output feedback runs of one scenario."""
-    return simulate(reference, **kw), simulate(reference, estimator="hgo", **kw)
+def _runs(reference, **kw):
+    """State feedback, HGO and extended-HGO output feedback runs of one scenario."""
+    return {est: simulate(reference, estimator=est, **kw) for est in ("state", "hgo", "ehgo")}
+
+
+_STYLE = {"state": ("-", "SFB"), "hgo": ("--", "OFB (HGO)"), "ehgo": (":", "OFB (extended HGO)")}
+_COLOR = {"state": "C0", "hgo": "C1", "ehgo": "C2"}
 
 
 def _estimation_errors(ax, resp, names=("x", "y", "theta")):
@@ -59,37 +94,51 @@ def _estimation_errors(ax, resp, names=("x", "y", "theta")):
     ax.legend()
 
 
-def _velocities(ax, sfb, ofb):
-    for resp, style, lab in ((sfb, "-", "SFB"), (ofb, "--", "OFB")):
+def _velocities(ax, runs):
+    for key, resp in runs.items():
+        style, lab = _STYLE[key]
         ax.plot(resp.time, signal(resp, "v"), style, label=f"v {lab}")
         ax.plot(resp.time, signal(resp, "omega"), style, label=rf"$\omega$ {lab}")
     ax.set(xlabel="t [s]", title="(c) linear [m/s] and angular [rad/s] velocity")
-    ax.legend(ncol=2)
+    ax.legend(ncol=2, fontsize="small")
 
 
-def fig4(sfb, ofb):
-    """Figure 4 layout: circle, SFB vs OFB (a) paths (b) x-error (c) v, ω (d) estimation errors."""
+def _as_runs(sfb, ofb, ext):
+    return {k: r for k, r in (("state", sfb), ("hgo", ofb), ("ehgo", ext)) if r is not None}
+
+
+def fig4(sfb, ofb, ext=None):
+    """Figure 4 layout: circle, SFB vs OFB (a) paths (b) x-error (c) v, ω (d) estimation errors.
+
+    ``ext``, optional: the extended-HGO run, drawn dotted beside the paper's two.
+    """
+    runs = _as_runs(sfb, ofb, ext)
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
-    ax[0, 0].plot(signal(sfb, "x_ref"), signal(sfb, "y_ref"), "k:", label="reference")
-    ax[0, 0].plot(signal(sfb, "x"), signal(sfb, "y"), label="SFB")
-    ax[0, 0].plot(signal(ofb, "x"), signal(ofb, "y"), "--", label="OFB (HGO)")
+    ax[0, 0].plot(signal(sfb, "x_ref"), signal(sfb, "y_ref"), "k:", lw=0.8, label="reference")
+    for key, resp in runs.items():
+        style, lab = _STYLE[key]
+        ax[0, 0].plot(signal(resp, "x"), signal(resp, "y"), style, label=lab)
+        ax[0, 1].plot(resp.time, signal(resp, "x") - signal(resp, "x_ref"), style, label=lab)
     ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="(a) path")
     ax[0, 0].legend()
-    for resp, style, lab in ((sfb, "-", "SFB"), (ofb, "--", "OFB")):
-        ax[0, 1].plot(resp.time, signal(resp, "x") - signal(resp, "x_ref"), style, label=lab)
     ax[0, 1].set(xlabel="t [s]", ylabel="$x_e$ [m]", title="(b) tracking error $x - x_r$")
     ax[0, 1].legend()
-    _velocities(ax[1, 0], sfb, ofb)
+    _velocities(ax[1, 0], runs)
     _estimation_errors(ax[1, 1], ofb)
     return finish_figure(fig, ax.flat, "Fig. 4: circle tracking, state vs output feedback "
                    "(+20 % parameters, disturbance)")
 
 
-def fig6(sfb, ofb):
-    """Figure 6 layout: posture, SFB vs OFB (a) path (b) pose (c) v, ω (d) estimation errors."""
+def fig6(sfb, ofb, ext=None):
+    """Figure 6 layout: posture, SFB vs OFB (a) path (b) pose (c) v, ω (d) estimation errors.
+
+    ``ext``, optional: the extended-HGO run, drawn dotted beside the paper's two.
+    """
+    runs = _as_runs(sfb, ofb, ext)
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
-    ax[0, 0].plot(signal(sfb, "x"), signal(sfb, "y"), label="SFB")
-    ax[0, 0].plot(signal(ofb, "x"), signal(ofb, "y"), "--", label="OFB (HGO)")
+    for key, resp in runs.items():
+        style, lab = _STYLE[key]
+        ax[0, 0].plot(signal(resp, "x"), signal(resp, "y"), style, color=_COLOR[key], label=lab)
     ax[0, 0].plot(0, 0, "k+", ms=12)
     ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="(a) path to the origin")
     ax[0, 0].legend()
@@ -98,88 +147,188 @@ def fig6(sfb, ofb):
         ax[0, 1].plot(ofb.time, signal(ofb, n), "--", label=f"{n} OFB")
     ax[0, 1].set(xlabel="t [s]", title="(b) pose [m, m, rad]")
     ax[0, 1].legend(ncol=2)
-    _velocities(ax[1, 0], sfb, ofb)
+    if ext is not None:  # the 1 cm scale where the two output-feedback runs differ
+        inset = ax[0, 1].inset_axes([0.3, 0.15, 0.65, 0.38])
+        k = ofb.time >= 5
+        for key in ("hgo", "ehgo"):
+            style, lab = _STYLE[key]
+            inset.plot(runs[key].time[k], signal(runs[key], "x")[k], style, color=_COLOR[key],
+                       label=f"x {lab}")
+        inset.axhspan(-0.01, 0.01, color="0.9")
+        inset.set_title("x [m] after 5 s (band: ±1 cm)", fontsize="small")
+        inset.tick_params(labelsize="small")
+        inset.legend(fontsize="x-small")
+    _velocities(ax[1, 0], runs)
     t = ofb.time
     for n, lab in (("x", "$e_x$"), ("y", "$e_y$"), ("theta", r"$e_\theta$")):
         ax[1, 1].plot(t, signal(ofb, n) - signal(ofb, f"{n}_hat"), label=lab)
     ax[1, 1].plot(t, signal(ofb, "v") - signal(ofb, "v_hat"), label="$e_v$")
     ax[1, 1].plot(t, signal(ofb, "omega") - signal(ofb, "omega_hat"), label=r"$e_\omega$")
+    if ext is not None:
+        ax[1, 1].plot(ext.time, signal(ext, "v") - signal(ext, "v_hat"), "k:",
+                      label="$e_v$ extended HGO")
     ax[1, 1].set(xlabel="t [s]", title="(d) estimation errors (OFB)", ylim=(-1, 1))
     ax[1, 1].legend(ncol=2)
     return finish_figure(fig, ax.flat, "Fig. 6: posture stabilization, state vs output feedback "
                    "(+20 % parameters, disturbance, torque bound 40 N m under OFB)")
 
 
-def table2(ofb, ofb_nodist) -> dict:
-    """Our Table 2 beside the paper's claims (output feedback, circle)."""
-    rows = {}
-    for key, resp in (("with_disturbance", ofb), ("without_disturbance", ofb_nodist)):
-        m = metrics(resp, transient=5.0, tol=0.01)
-        rows[key] = {"max_position_error_m": m["max_position_error"],
-                     "rms_position_error_m": m["rms_position_error"],
-                     "convergence_time_s": m["convergence_time"],
-                     "convergence_time_5cm_s": metrics(resp, 5.0, tol=0.05)["convergence_time"],
-                     "max_v_error": m["max_v_error"], "max_omega_error": m["max_omega_error"],
-                     "peak_torque": m["peak_torque"]}
-    rows["predicted_v_error"] = velocity_error_bound("circle")
+def _table_row(resp) -> dict:
+    m = metrics(resp, transient=5.0, tol=0.01)
+    return {"max_position_error_m": m["max_position_error"],
+            "rms_position_error_m": m["rms_position_error"],
+            "convergence_time_s": m["convergence_time"],
+            "convergence_time_5cm_s": metrics(resp, 5.0, tol=0.05)["convergence_time"],
+            "max_v_error": m["max_v_error"], "max_omega_error": m["max_omega_error"],
+            "peak_torque": m["peak_torque"]}
+
+
+def table2(ofb, ofb_nodist, ext=None) -> dict:
+    """Our Table 2 beside the paper's claims (output feedback, circle).
+
+    ``ofb``/``ofb_nodist``: the HGO with and without τd; ``ext``, optional:
+    the extended HGO with τd.
+    """
+    rows = {"with_disturbance": _table_row(ofb), "without_disturbance": _table_row(ofb_nodist),
+            "predicted_v_error": velocity_error_bound("circle")}
+    if ext is not None:
+        rows["extended_with_disturbance"] = _table_row(ext)
+        rows["predicted_v_error_extended"] = velocity_error_bound("circle", estimator="ehgo")
     rows["paper"] = PAPER_TABLE2
     return rows
 
 
 def table2_markdown(rows: dict) -> str:
-    w, n = rows["with_disturbance"], rows["without_disturbance"]
+    cols = [("with_disturbance", "HGO, with τd", "predicted_v_error"),
+            ("without_disturbance", "HGO, without τd", None),
+            ("extended_with_disturbance", "extended HGO, with τd", "predicted_v_error_extended")]
+    cols = [c for c in cols if c[0] in rows]
+
+    def line(label, paper, cell):
+        return f"| {label} | {paper} | " + " | ".join(cell(rows[k], pred) for k, _, pred in cols) + " |"
+
+    def v_cell(r, pred):
+        text = f"{r['max_v_error']:.2e} / {r['max_omega_error']:.1e}"
+        return text + (f" (predicted {rows[pred]:.2e})" if pred else "")
+
     return "\n".join([
-        "| Table 2 (OFB, circle, +20 %) | paper | ours, with τd | ours, without τd |",
-        "|---|---|---|---|",
-        f"| position error after 5 s [m] (max / RMS) | ≈ 0.001 | {w['max_position_error_m']:.4f} / "
-        f"{w['rms_position_error_m']:.4f} | {n['max_position_error_m']:.2e} / "
-        f"{n['rms_position_error_m']:.2e} |",
-        f"| convergence time to 1 cm / 5 cm [s] | ≈ 2 | {w['convergence_time_s']:.2f} / "
-        f"{w['convergence_time_5cm_s']:.2f} | {n['convergence_time_s']:.2f} / "
-        f"{n['convergence_time_5cm_s']:.2f} |",
-        f"| max velocity estimation error after 5 s, v [m/s] / ω [rad/s] | → 0 | "
-        f"{w['max_v_error']:.3f} / {w['max_omega_error']:.1e} (predicted "
-        f"{rows['predicted_v_error']:.3f}) | {n['max_v_error']:.1e} / {n['max_omega_error']:.1e} |",
-        f"| peak torque [N m] | – | {w['peak_torque']:.1f} | {n['peak_torque']:.1f} |",
+        "| Table 2 (OFB, circle, +20 %) | paper | " + " | ".join(c[1] for c in cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+        line("position error after 5 s [m] (max / RMS)", "≈ 0.001",
+             lambda r, _: f"{r['max_position_error_m']:.2e} / {r['rms_position_error_m']:.2e}"),
+        line("convergence time to 1 cm / 5 cm [s]", "≈ 2",
+             lambda r, _: f"{r['convergence_time_s']:.2f} / {r['convergence_time_5cm_s']:.2f}"),
+        line("max velocity estimation error after 5 s, v [m/s] / ω [rad/s]", "→ 0", v_cell),
+        line("peak torque [N m]", "–", lambda r, _: f"{r['peak_torque']:.1f}"),
         "",
-        "With the disturbance the velocity estimation errors do not go to zero: they settle "
-        "at ε (h2,1/h2,2) 2 P4,0 |τd| (see `nhcontrol/outputfeedback.py`), and the position "
-        "error at about 1 cm rather than the paper's 1 mm. Without the disturbance both vanish.",
+        "With the disturbance the paper's HGO does not bring the velocity estimation errors to "
+        "zero: they settle at ε (h2,1/h2,2) 2 P4,0 |τd| (see `nhcontrol/outputfeedback.py`), and "
+        "the position error at about 1 cm rather than the paper's 1 mm. Without the disturbance "
+        "both vanish. The extended HGO (one disturbance-estimate state per channel, the same "
+        "pairs times (s + √hi,2), the same ε) leaves only ε² (a2,1/a2,3) ω_d 2 P4,0 |τd| and "
+        "recovers the state-feedback errors: the paper's Table 2 values.",
     ])
 
 
-def eps_scaling(eps_values=(0.02, 0.01, 0.005, 0.0025), t_final=15.0) -> dict:
-    """Max |v − v̂| after the transient against ε (circle, +20 %, τd), with the prediction."""
-    out = {"eps": list(eps_values), "max_v_error": [], "predicted": [], "max_position_error": []}
-    for eps in eps_values:
-        m = metrics(simulate("circle", estimator="hgo", eps=eps, t_final=t_final), transient=5.0)
-        out["max_v_error"].append(m["max_v_error"])
-        out["max_position_error"].append(m["max_position_error"])
-        out["predicted"].append(velocity_error_bound("circle", eps))
+#: Output-feedback posture runs of :func:`posture_table`: label -> simulate() keywords.
+POSTURE_RUNS = {"state feedback": dict(estimator="state"),
+                "HGO, ε = 0.01 (paper)": dict(estimator="hgo"),
+                "HGO, ε = 0.0025": dict(estimator="hgo", eps=0.0025),
+                "extended HGO, ε = 0.01": dict(estimator="ehgo")}
+
+
+def posture_table(runs: dict | None = None) -> dict:
+    """Posture from (5 m, 5 m, 90°), +20 %, τd: pose at t = 10 s and after 5 s, per estimator.
+
+    ``runs``: label -> response (default: :data:`POSTURE_RUNS`, simulated).
+    """
+    runs = runs or {lab: simulate("posture", t_final=10.0, **kw) for lab, kw in POSTURE_RUNS.items()}
+    out = {}
+    for lab, resp in runs.items():
+        late = resp.time >= 5.0
+        out[lab] = {"pose_at_10s": [float(signal(resp, n)[-1]) for n in ("x", "y", "theta")],
+                    "max_abs_after_5s": [float(np.abs(signal(resp, n)[late]).max())
+                                         for n in ("x", "y", "theta")],
+                    "max_v_error": metrics(resp, 5.0)["max_v_error"],
+                    "peak_torque": metrics(resp, 5.0)["peak_torque"]}
     return out
+
+
+def posture_markdown(table: dict) -> str:
+    lines = ["| Posture (5 m, 5 m, 90°) → 0, +20 %, τd | x, y, θ at 10 s [m, m, rad] | "
+             "max |x|, |y|, |θ| after 5 s | max |v − v̂| after 5 s [m/s] | peak τ [N m] |",
+             "|---|---|---|---|---|"]
+    for lab, r in table.items():
+        pose = ", ".join(f"{v:.1e}" for v in r["pose_at_10s"])
+        late = ", ".join(f"{v:.1e}" for v in r["max_abs_after_5s"])
+        lines.append(f"| {lab} | {pose} | {late} | {r['max_v_error']:.1e} | {r['peak_torque']:.1f} |")
+    lines += ["", "Output feedback starts from the paper's estimate (0, 0, 45°), 7 m off, with the "
+              "40 N m torque bound. The paper's HGO leaves x oscillating by its velocity bias "
+              "(≈ 2.6 cm at ε = 0.01, linear in ε): ε = 0.0025 brings it just under 1 cm; the "
+              "extended HGO at the paper's ε = 0.01 matches state feedback."]
+    return "\n".join(lines)
+
+
+def eps_scaling(eps_values=(0.02, 0.01, 0.005, 0.0025), t_final=15.0, tau_max=40.0) -> dict:
+    """Max |v − v̂| after the transient against ε (circle, +20 %, τd), with the predictions.
+
+    The peaking grows as ε shrinks (the extended HGO's faster: σ̂ ∝ 1/ε²):
+    without a torque bound the extended-HGO circle run diverges within
+    0.34 s at ε = 0.0025, so the sweep runs both observers with the
+    posture scenario's ``tau_max`` = 40 N m (inactive after the transient:
+    the state-feedback peak is 17.5 N m).
+
+    Returns ``{"eps": [...], "tau_max": ..., "hgo": {...}, "ehgo": {...}}``,
+    each estimator with ``max_v_error``, ``predicted`` and
+    ``max_position_error`` per ε.
+    """
+    out = {"eps": list(eps_values), "tau_max": tau_max}
+    for est in ("hgo", "ehgo"):
+        rows = {"max_v_error": [], "predicted": [], "max_position_error": []}
+        for eps in eps_values:
+            m = metrics(simulate("circle", estimator=est, eps=eps, t_final=t_final,
+                                 tau_max=tau_max), transient=5.0)
+            rows["max_v_error"].append(m["max_v_error"])
+            rows["max_position_error"].append(m["max_position_error"])
+            rows["predicted"].append(velocity_error_bound("circle", eps, estimator=est))
+        out[est] = rows
+    return out
+
+
+def eps_scaling_figure(scaling: dict):
+    """Measured and predicted max |v − v̂| against ε, both observers (log-log)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    formulas = {"hgo": r"HGO: $\epsilon (h_{21}/h_{22}) 2P_4|\tau_d|$",
+                "ehgo": r"extended: $\epsilon^2 (a_{21}/a_{23}) \omega_d 2P_4|\tau_d|$"}
+    for est, marker in (("hgo", "o-"), ("ehgo", "s-")):
+        ax.loglog(scaling["eps"], scaling[est]["max_v_error"], marker, label=f"{est} measured")
+        ax.loglog(scaling["eps"], scaling[est]["predicted"], "k--", lw=0.8, label=formulas[est])
+    ax.set(xlabel=r"$\epsilon$", ylabel=r"max $|v-\hat v|$ after 5 s [m/s]",
+           title="Velocity estimation error under the disturbance (circle, +20 %)")
+    ax.legend(fontsize="small")
+    ax.grid(True, which="both", alpha=0.3)
+    return fig
 
 
 def output_feedback_figures(out_dir: Path) -> list[Path]:
     """Write fig4.png, fig6.png, table2.{json,md} and eps_scaling.{json,png}."""
     out_dir = Path(out_dir)
-    sfb, ofb = _pair("circle")
+    circle = _runs("circle")
     ofb_nodist = simulate("circle", estimator="hgo", disturbance=False)
-    written = [save_figure(fig4(sfb, ofb), out_dir / "fig4.png")]
-    psfb, pofb = _pair("posture")
-    written.append(save_figure(fig6(psfb, pofb), out_dir / "fig6.png"))
-    rows = table2(ofb, ofb_nodist)
-    rows["posture_ofb"] = metrics(pofb, transient=5.0)
-    rows["posture_ofb"]["pose_at_10s"] = [float(signal(pofb, n)[-1]) for n in ("x", "y", "theta")]
+    written = [save_figure(fig4(circle["state"], circle["hgo"], circle["ehgo"]), out_dir / "fig4.png")]
+    posture = _runs("posture")
+    written.append(save_figure(fig6(posture["state"], posture["hgo"], posture["ehgo"]),
+                               out_dir / "fig6.png"))
+    rows = table2(circle["hgo"], ofb_nodist, circle["ehgo"])
+    labels = list(POSTURE_RUNS)
+    rows["posture"] = posture_table({
+        labels[0]: posture["state"], labels[1]: posture["hgo"],
+        labels[2]: simulate("posture", t_final=10.0, **POSTURE_RUNS[labels[2]]),
+        labels[3]: posture["ehgo"]})
     written.append(write_json(rows, out_dir / "table2.json"))
-    written.append(write_text(table2_markdown(rows) + "\n", out_dir / "table2.md"))
+    written.append(write_text(table2_markdown(rows) + "\n\n" + posture_markdown(rows["posture"])
+                              + "\n", out_dir / "table2.md"))
     scaling = eps_scaling()
     written.append(write_json(scaling, out_dir / "eps_scaling.json"))
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.loglog(scaling["eps"], scaling["max_v_error"], "o-", label="measured")
-    ax.loglog(scaling["eps"], scaling["predicted"], "k--", label=r"$\epsilon (h_{21}/h_{22}) 2P_4|\tau_d|$")
-    ax.set(xlabel=r"$\epsilon$", ylabel=r"max $|v-\hat v|$ after 5 s [m/s]",
-           title="HGO velocity error under the disturbance")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    written.append(save_figure(fig, out_dir / "eps_scaling.png"))
+    written.append(save_figure(eps_scaling_figure(scaling), out_dir / "eps_scaling.png"))
     return written

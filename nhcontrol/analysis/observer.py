@@ -9,7 +9,9 @@ normal-form map - the composite matrix is block triangular: the lower-left
 block, the coupling from the plant to the estimation error, vanishes (it is
 reported as ``decoupling``), and the lower-right block is the
 estimation-error matrix, whose eigenvalues are compared with the analytic
-ones: −Lη and the roots of s² + hi,1 s + hi,2 divided by εi.
+ones: −Lη and the roots of s² + hi,1 s + hi,2 divided by εi. The extended
+HGO (gains ``a11 … a23``) is checked the same way: its σ̂ states estimate
+zero at rest on the nominal plant, and its channel polynomials are cubic.
 
 At rest the error matrix is exactly block triangular (the only coupling,
 ∂(ξ̂12 ξ̂21)/∂ξ̂12 = ξ21 in the η̂ row, points one way), so the match is to
@@ -25,7 +27,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..blocks.estimators import hgo_estimator
+from ..blocks.estimators import EHGO_GAIN_NAMES, ehgo_estimator, hgo_estimator
 from ..blocks.plant import PLANT_INPUTS, PLANT_STATES, wmr_plant
 from ..blocks.sensors import sensor
 from ..systems.wmr import WMRParameters, body_to_wheel, normal_form
@@ -47,6 +49,10 @@ def _normal_form_block(p0: WMRParameters) -> ct.NonlinearIOSystem:
                     inputs=list(PLANT_STATES), outputs=5, name="normal_form")
 
 
+def _is_extended(gains: Mapping[str, float]) -> bool:
+    return set(gains) == set(EHGO_GAIN_NAMES)
+
+
 def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None,
                      pose: Sequence[float] = REST_POSE) -> tuple[np.ndarray, float]:
     """Linearized estimation-error matrix of the HGO at rest, and the decoupling residual.
@@ -54,7 +60,8 @@ def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None
     Parameters
     ----------
     gains : mapping
-        ``h11, h12, h21, h22, eps1, eps2, L_eta`` (validated by the HGO block).
+        ``h11, h12, h21, h22, eps1, eps2, L_eta`` (validated by the HGO
+        block), or the extended HGO's ``a11 … a23, eps1, eps2, L_eta``.
     p0 : WMRParameters, optional
         Nominal model, used for both the plant and the observer.
     pose : (x, y, theta)
@@ -62,29 +69,36 @@ def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None
 
     Returns
     -------
-    A_err : ndarray (5, 5)
-        d ε̃/dt = A_err ε̃, ε̃ = T(x) − ẑ.
+    A_err : ndarray (n, n)
+        d ε̃/dt = A_err ε̃, ε̃ = T(x) − ẑ (then 0 − σ̂ for the extended HGO).
     decoupling : float
         max |∂ε̃̇/∂δx| relative to max |A_err| (0: the error is autonomous).
     """
     p0 = p0 or WMRParameters()
-    hgo = hgo_estimator(**gains, p0=p0)
+    hgo = (ehgo_estimator if _is_extended(gains) else hgo_estimator)(**gains, p0=p0)
     composite = ct.interconnect([wmr_plant(p0), sensor(), hgo], inplist=list(PLANT_INPUTS),
                                 outlist=list(hgo.output_labels), check_unused=False)
     x_rest = np.array([*pose, *body_to_wheel(0.0, 0.0, p0.array)])
-    x0 = np.concatenate([x_rest, normal_form(x_rest, p0.array)])
+    extra = hgo.nstates - 5  # σ̂: the nominal plant at rest has σ = 0
+    x0 = np.concatenate([x_rest, normal_form(x_rest, p0.array), np.zeros(extra)])
     A = linearize(composite, x0, np.zeros(len(PLANT_INPUTS))).A
-    DT = linearize(_normal_form_block(p0), [], x_rest).D
-    M = np.block([[np.eye(5), np.zeros((5, 5))], [DT, -np.eye(5)]])  # M⁻¹ = M
+    DT = np.vstack([linearize(_normal_form_block(p0), [], x_rest).D, np.zeros((extra, 5))])
+    n = hgo.nstates
+    M = np.block([[np.eye(5), np.zeros((5, n))], [DT, -np.eye(n)]])  # M⁻¹ = M
     At = M @ A @ M
     return At[5:, 5:], float(np.max(np.abs(At[5:, :5])) / np.max(np.abs(At[5:, 5:])))
 
 
 def analytic_hgo_poles(gains: Mapping[str, float]) -> np.ndarray:
-    """−Lη and the roots of s² + hi,1 s + hi,2, divided by εi (i = 1, 2)."""
+    """−Lη and the roots of s² + hi,1 s + hi,2, divided by εi (i = 1, 2).
+
+    For extended-HGO gains, the roots of s³ + ai,1 s² + ai,2 s + ai,3.
+    """
     poles = [-float(gains["L_eta"])]
     for i in (1, 2):
-        poles += list(np.roots([1.0, gains[f"h{i}1"], gains[f"h{i}2"]]) / gains[f"eps{i}"])
+        coeffs = ([gains[f"a{i}{j}"] for j in (1, 2, 3)] if _is_extended(gains)
+                  else [gains[f"h{i}1"], gains[f"h{i}2"]])
+        poles += list(np.roots([1.0, *coeffs]) / gains[f"eps{i}"])
     return np.array(poles, dtype=complex)
 
 
