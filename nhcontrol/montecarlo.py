@@ -188,7 +188,7 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         Relative half-width F in [0, 1): each true parameter is uniform in
         nominal × [1 − F, 1 + F] (the paper's ±20 %: 0.2).
     reference : {"circle", "lemniscate", "posture"}
-    estimator : {"hgo", "state"}
+    estimator : {"hgo", "ehgo", "state"}
         Output feedback through the HGO (default) or state feedback.
     seed : int
         Root seed; draw i uses ``SeedSequence(seed, spawn_key=(i,))``.

@@ -14,9 +14,9 @@ from nhcontrol.simulate import SimulationError, build, run_loop, simulate
 TIGHT = dict(rtol=1e-10, atol=1e-12)  # two integrators agree to their tolerance, no better
 
 
-@pytest.fixture(scope="module")
-def ofb_circle():
-    return build("circle", estimator="hgo")
+@pytest.fixture(scope="module", params=["hgo", "ehgo"])
+def ofb_circle(request):
+    return build("circle", estimator=request.param)
 
 
 def test_rhs_and_outputs_equal_the_interconnection(ofb_circle, rng):
@@ -34,7 +34,7 @@ def test_rhs_and_outputs_equal_the_interconnection(ofb_circle, rng):
 
 
 @pytest.mark.parametrize("reference, estimator", [("circle", "hgo"), ("posture", "hgo"),
-                                                  ("lemniscate", "state")])
+                                                  ("posture", "ehgo"), ("lemniscate", "state")])
 def test_fast_path_agrees_with_python_control(reference, estimator):
     """Final states within 1e-6 (measured: ~1e-8 at these tolerances, 3 s horizon)."""
     setup = build(reference, estimator=estimator)

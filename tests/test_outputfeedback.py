@@ -38,28 +38,45 @@ def test_velocity_error_scales_with_eps():
     assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.05)
 
 
-def test_posture_output_feedback_measured_bound():
-    """Paper's posture gains, 7 m initial estimation error, +20 %, τd, 40 N·m bound.
+def final_pose(resp):
+    return np.array([signal(resp, n)[-1] for n in ("x", "y", "theta")])
+
+
+def test_posture_output_feedback_meets_the_target():
+    """Issue 4: posture from (5 m, 5 m, 90°), the paper's initial estimate
+    (7 m off), +20 %, τd, output feedback: |x|, |y| < 1 cm, |θ| < 0.01 rad at 10 s.
+
+    Measured at t = 10 s: the extended HGO at the paper's ε = 0.01, x = 4.4 mm
+    (state feedback: 4.2 mm); the paper's HGO at ε = 0.0025, x = 9.6 mm."""
+    for kw in (dict(estimator="ehgo"), dict(estimator="hgo", eps=0.0025)):
+        resp = simulate("posture", t_final=10, **kw)
+        x, y, th = np.abs(final_pose(resp))
+        assert x < 0.01 and y < 0.01 and th < 0.01, kw
+        assert np.abs(signal(resp, "tau_r")).max() <= 40.0 + 1e-9
+
+
+def test_posture_hgo_at_papers_eps_measured_bound():
+    """The paper's HGO at ε = 0.01 misses the 1 cm target in x.
 
     Measured: θ within 1e-4 rad and y within 1 mm by t = 10 s, but x keeps a
     2.6 cm oscillation at the disturbance frequency (the HGO's velocity bias
-    ε h2,1/h2,2 · 2 P4,0 |τd| = 0.17 m/s acting along the heading), so the
-    issue's 1 cm at t = 10 s holds only for smaller ε (checked below)."""
+    ε h2,1/h2,2 · 2 P4,0 |τd| = 0.17 m/s acting along the heading)."""
     resp = simulate("posture", estimator="hgo", t_final=10)
-    late = after(resp, 6)
-    assert np.abs(signal(resp, "theta")[late]).max() < 1e-3
-    assert np.abs(signal(resp, "y")[late]).max() < 1e-2
-    assert 0.015 < np.abs(signal(resp, "x")[late]).max() < 0.035
-    assert np.abs(signal(resp, "tau_r")).max() <= 40.0 + 1e-9
-    small = simulate("posture", estimator="hgo", t_final=10, eps=0.0025)
-    assert np.abs(np.array([signal(small, n)[-1] for n in ("x", "y", "theta")])).max() < 0.01
+    k = after(resp, 6)
+    assert np.abs(signal(resp, "theta")[k]).max() < 1e-3
+    assert np.abs(signal(resp, "y")[k]).max() < 1e-2
+    assert 0.015 < np.abs(signal(resp, "x")[k]).max() < 0.035
+    ev = np.abs(signal(resp, "v") - signal(resp, "v_hat"))[k].max()
+    assert ev == pytest.approx(velocity_error_bound("posture"), rel=0.05)
 
 
-def test_posture_output_feedback_long_run_finishes_and_stays_bounded():
-    resp = simulate("posture", estimator="hgo", t_final=60)
-    late = after(resp, 10)
-    assert position_error(resp)[late].max() < 0.035
-    assert np.abs(signal(resp, "theta")[late]).max() < 1e-3
+@pytest.mark.parametrize("estimator, bound", [("hgo", 0.035), ("ehgo", 0.006)])
+def test_posture_output_feedback_long_run_finishes_and_stays_bounded(estimator, bound):
+    """60 s: measured max position error after 10 s 2.7 cm (HGO), 4.4 mm (extended HGO)."""
+    resp = simulate("posture", estimator=estimator, t_final=60)
+    k = after(resp, 10)
+    assert position_error(resp)[k].max() < bound
+    assert np.abs(signal(resp, "theta")[k]).max() < 1e-3
 
 
 def test_ekf_swapped_in_tracks_with_noise():

@@ -18,7 +18,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="relative half-width of the parameter draws, 0 <= F < 1 (default 0.2)")
     p.add_argument("--reference", default="circle",
                    help="circle, lemniscate or posture (default circle)")
-    p.add_argument("--estimator", default="hgo", help="hgo or state (default hgo)")
+    p.add_argument("--estimator", default="hgo",
+                   help="hgo, ehgo (the extended HGO) or state (default hgo)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--t-final", type=positive_float, default=None, metavar="T",
                    help="horizon [s] (default: the scenario's)")

@@ -22,7 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--no-disturbance", dest="disturbance", action="store_false",
                    help="switch off tau_d = [5 sin 3t, 5 sin 3t] N m")
     p.add_argument("--noise", type=finite_float, default=0.0, metavar="STD",
-                   help="white measurement noise on the pose (needs --estimator hgo or ekf)")
+                   help="white measurement noise on the pose (needs --estimator hgo, ehgo or ekf)")
     p.add_argument("--t-final", type=positive_float, default=None, metavar="T",
                    help="horizon [s] (default: the scenario's: 30, 160 or 10)")
     p.add_argument("--x0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG")
