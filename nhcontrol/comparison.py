@@ -383,7 +383,7 @@ def table_markdown(rows: list[dict]) -> str:
         "parameters, no disturbance; ±20 %: all parameters scaled, τd = 5 sin 3t N m. "
         "Fig. 3 runs: HGO, white pose noise σ (m, m, rad), sampled-data loop at 1 ms.", "",
         "| scenario | condition | controller | status | max err [m] | RMS err [m] | "
-        "t_conv [s] | ∫|τ| [N m s] | ∫τ² [N² m² s] | chattering [N m] | peak τ [N m] |",
+        "t_conv [s] | ∫\\|τ\\| [N m s] | ∫τ² [N² m² s] | chattering [N m] | peak τ [N m] |",
         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         scen = r["reference"] + ("" if r["feedback"] == "state"

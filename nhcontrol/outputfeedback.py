@@ -256,7 +256,7 @@ def posture_table(runs: dict | None = None) -> dict:
 
 def posture_markdown(table: dict) -> str:
     lines = ["| Posture (5 m, 5 m, 90°) → 0, +20 %, τd | x, y, θ at 10 s [m, m, rad] | "
-             "max |x|, |y|, |θ| after 5 s | max |v − v̂| after 5 s [m/s] | peak τ [N m] |",
+             r"max \|x\|, \|y\|, \|θ\| after 5 s | max \|v − v̂\| after 5 s [m/s] | peak τ [N m] |",
              "|---|---|---|---|---|"]
     for lab, r in table.items():
         pose = ", ".join(f"{v:.1e}" for v in r["pose_at_10s"])

@@ -178,3 +178,44 @@ def test_sampled_and_fast_paths_run_it():
     assert position_error(samp)[late(samp)].max() < 2.5e-3
     quick = simulate("posture", estimator="ehgo", t_final=10, method="fast")
     assert max(abs(signal(quick, n)[-1]) for n in ("x", "y")) < 0.01
+
+
+# ---------------------------------------------------------------- linear analysis
+
+def test_closed_loop_separates_into_state_feedback_and_observer_poles():
+    """Tracking error loop on the circle with the extended HGO, nominal plant:
+    the poles are the state-feedback ones and the observer's, to round-off."""
+    from nhcontrol.analysis import AnalysisConfig
+    from nhcontrol.analysis.observer import match_poles
+    from nhcontrol.analysis.report import _separation, closed_loop_poles
+    cfg = AnalysisConfig("tracking", "ehgo")
+    assert set(cfg.hgo_gains) == set(est.EHGO_GAIN_NAMES)
+    section, _ = closed_loop_poles(cfg)
+    assert section["hurwitz"] and len(section["poles"]) == 12
+    assert _separation(cfg, section["poles"]) < 1e-8
+    sf, _ = closed_loop_poles(AnalysisConfig("tracking", "state"))
+    # on the circle (ω_r = 0.05 rad/s) the observer poles sit a little off their
+    # at-rest values (measured: 1.1e-4 relative, -331.62 against -331.66)
+    union = np.concatenate([sf["poles"], analytic_hgo_poles(est.EHGO_TRACKING)])
+    assert match_poles(section["poles"], union)[1] < 1e-3
+
+
+def test_extended_hgo_costs_torque_gain_margin():
+    """Measured at the right-wheel torque, ε = 0.01: HGO 25.6 dB, extended HGO 21.7 dB."""
+    from nhcontrol.analysis import AnalysisConfig, analysis_loop, linearize
+    from nhcontrol.analysis.margins import frequency_grid, siso_margins
+    margins = {}
+    for name in ("hgo", "ehgo"):
+        bl = analysis_loop(AnalysisConfig("tracking", name), "torque", (0,))
+        x0 = np.zeros(bl.nstates)  # the nominal loop's equilibrium
+        L = -linearize(bl, x0, bl.output(0.0, x0, np.zeros(1)))
+        margins[name] = siso_margins(L, frequency_grid(400))["gain_margin_upper_db"]
+    assert 20 < margins["ehgo"] < margins["hgo"] - 2
+
+
+def test_analysis_refuses_gains_of_the_other_observer():
+    from nhcontrol.analysis import AnalysisConfig
+    with pytest.raises(ValueError, match="unknown observer gain"):
+        AnalysisConfig("tracking", "ehgo", observer={"h11": 2.0})
+    with pytest.raises(ValueError, match="not Hurwitz"):
+        AnalysisConfig("tracking", "ehgo", observer={"a13": 100.0})

@@ -101,8 +101,11 @@ def error_observer(block: ct.NonlinearIOSystem, input_names: Sequence[str] | Non
     Parameters
     ----------
     block : control.NonlinearIOSystem
-        A block with five states, a normal-form estimate ``[η̂, ξ̂11, ξ̂12,
-        ξ̂21, ξ̂22]`` (the HGO of :func:`nhcontrol.blocks.estimators.hgo_estimator`).
+        A block whose first five states are a normal-form estimate ``[η̂,
+        ξ̂11, ξ̂12, ξ̂21, ξ̂22]`` (the HGO of
+        :func:`nhcontrol.blocks.estimators.hgo_estimator`); further states
+        (the extended HGO's σ̂) estimate quantities that are zero along the
+        nominal reference and pass through unchanged.
     input_names : sequence of str, optional
         Rename the wrapped block's inputs (default: its own labels).
     name : str, optional
@@ -114,18 +117,20 @@ def error_observer(block: ct.NonlinearIOSystem, input_names: Sequence[str] | Non
         States ``<state>_e``; inputs the block's inputs then :data:`REF_SIGNALS`;
         the block's outputs.
     """
-    if block.nstates != 5:
-        raise ValueError(f"error_observer wraps a normal-form estimator (5 states), "
+    if block.nstates < 5:
+        raise ValueError(f"error_observer wraps a normal-form estimator (at least 5 states), "
                          f"got {block.nstates} states")
-    n_in = block.ninputs
+    n_in, extra = block.ninputs, np.zeros(block.nstates - 5)
+
+    def shift(ref, rate=False):
+        return np.concatenate([reference_rate(ref) if rate else reference_state(ref), extra])
 
     def updfcn(t, ehat, u, prm):
         ref = u[n_in:]
-        zhat = reference_state(ref) + ehat
-        return block.dynamics(t, zhat, u[:n_in]) - reference_rate(ref)
+        return block.dynamics(t, shift(ref) + ehat, u[:n_in]) - shift(ref, rate=True)
 
     def outfcn(t, ehat, u, prm):
-        return block.output(t, reference_state(u[n_in:]) + ehat, u[:n_in])
+        return block.output(t, shift(u[n_in:]) + ehat, u[:n_in])
 
     return ct.nlsys(updfcn, outfcn, name=name or block.name,
                     states=[f"{s}_e" for s in block.state_labels],

@@ -39,7 +39,8 @@ import numpy as np
 
 from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
                            estimate_to_normal, TERM_NAMES)
-from ..blocks.estimators import HGO_GAIN_NAMES, hgo_estimator, state_estimator
+from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, ehgo_estimator, extended_gains,
+                                 hgo_estimator, state_estimator)
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..scenarios import get_scenario
@@ -67,8 +68,9 @@ class AnalysisConfig:
     scenario : {"tracking", "posture"}
         ``tracking`` is the circle of the paper's Fig. 4 (the reference whose
         error dynamics are time-invariant); ``posture`` the zero reference.
-    estimator : {"state", "hgo"}
-        State feedback (true state) or the HGO driven by the measured pose.
+    estimator : {"state", "hgo", "ehgo"}
+        State feedback (true state), the HGO or the extended HGO driven by
+        the measured pose.
     eps : float, optional
         HGO ε1 = ε2 (default: the scenario's 0.01).
     uncertainty : float
@@ -79,8 +81,9 @@ class AnalysisConfig:
         Overrides of the scenario's BSMC gains (``k1``, ``gamma2``,
         ``delta`` ...), validated by :class:`~nhcontrol.blocks.bsmc.BSMCGains`.
     observer : mapping, optional
-        Overrides of the HGO gains (``h11`` ... ``L_eta``; ``eps`` wins over
-        ``eps1``/``eps2``), validated by the HGO block.
+        Overrides of the observer gains (HGO: ``h11`` ... ``L_eta``; extended
+        HGO: ``a11`` ... ``L_eta``; ``eps`` wins over ``eps1``/``eps2``),
+        validated by the observer block.
     """
 
     scenario: str = "tracking"
@@ -94,17 +97,18 @@ class AnalysisConfig:
         if self.scenario not in SCENARIO_REFERENCE:
             raise ValueError(f"unknown scenario {self.scenario!r}; choose one of "
                              f"{', '.join(SCENARIO_REFERENCE)}")
-        if self.estimator not in ("state", "hgo"):
-            raise ValueError(f"estimator must be 'state' or 'hgo' for the analysis, "
+        if self.estimator not in ("state", "hgo", "ehgo"):
+            raise ValueError(f"estimator must be 'state', 'hgo' or 'ehgo' for the analysis, "
                              f"got {self.estimator!r}")
         if not (math.isfinite(self.uncertainty) and self.uncertainty > -1):
             raise ValueError(f"uncertainty must be a finite number > -1, got {self.uncertainty!r}")
         if self.eps is not None and not (math.isfinite(self.eps) and self.eps > 0):
             raise ValueError(f"HGO eps must be a finite number > 0, got {self.eps!r}")
-        unknown = set(self.observer) - set(HGO_GAIN_NAMES)
+        names = EHGO_GAIN_NAMES if self.estimator == "ehgo" else HGO_GAIN_NAMES
+        unknown = set(self.observer) - set(names)
         if unknown:
-            raise ValueError(f"unknown HGO gain(s) {sorted(unknown)}; "
-                             f"known: {', '.join(HGO_GAIN_NAMES)}")
+            raise ValueError(f"unknown observer gain(s) {sorted(unknown)}; "
+                             f"known: {', '.join(names)}")
         self.bsmc_gains  # validate now, with BSMCGains' own messages
         self.hgo_gains
 
@@ -128,15 +132,30 @@ class AnalysisConfig:
 
     @property
     def hgo_gains(self) -> dict[str, float]:
-        """HGO gains ``h11 … L_eta`` (scenario's, then overrides, then ``eps``)."""
+        """The observer's gains (scenario's, then overrides, then ``eps``).
+
+        HGO gains ``h11 … L_eta``; for ``estimator="ehgo"`` the extended
+        HGO's ``a11 … L_eta``, made from the scenario's pairs by
+        :func:`~nhcontrol.blocks.estimators.extended_gains`.
+        """
         sc = self._scenario
-        g = dict(zip(("h11", "h12", "h21", "h22"), sc.observer), eps1=sc.eps, eps2=sc.eps,
-                 L_eta=sc.L_eta)
+        h11, h12, h21, h22 = sc.observer
+        if self.estimator == "ehgo":
+            g = dict(zip(("a11", "a12", "a13"), extended_gains(h11, h12)))
+            g |= dict(zip(("a21", "a22", "a23"), extended_gains(h21, h22)))
+        else:
+            g = dict(h11=h11, h12=h12, h21=h21, h22=h22)
+        g |= dict(eps1=sc.eps, eps2=sc.eps, L_eta=sc.L_eta)
         g.update(self.observer)
         if self.eps is not None:
             g.update(eps1=self.eps, eps2=self.eps)
-        hgo_estimator(**g)  # validates: Hurwitz pairs, eps > 0, L_eta > 0
+        self.observer_block(g)  # validates: Hurwitz polynomials, eps > 0, L_eta > 0
         return g
+
+    def observer_block(self, gains: Mapping[str, float] | None = None) -> ct.NonlinearIOSystem:
+        """The HGO or extended-HGO block with ``gains`` (default :attr:`hgo_gains`)."""
+        factory = ehgo_estimator if self.estimator == "ehgo" else hgo_estimator
+        return factory(**(self.hgo_gains if gains is None else gains), p0=self.nominal)
 
     @property
     def nominal(self) -> WMRParameters:
@@ -184,11 +203,10 @@ def linearizing_layer(gains: BSMCGains, nominal: WMRParameters,
 
 
 def _estimator_blocks(cfg: AnalysisConfig):
-    """Sensor and estimator; the HGO in reference-relative coordinates ê."""
+    """Sensor and estimator; an observer in reference-relative coordinates ê."""
     if cfg.estimator == "state":
         return [state_estimator(cfg.true_params)]  # exact (v, ω): true r, L
-    hgo = hgo_estimator(**cfg.hgo_gains, p0=cfg.nominal)
-    return [sensor(), error_observer(hgo)]
+    return [sensor(), error_observer(cfg.observer_block())]
 
 
 def analysis_loop(cfg: AnalysisConfig, brk: str | None = None,
@@ -210,8 +228,9 @@ def analysis_loop(cfg: AnalysisConfig, brk: str | None = None,
     Returns
     -------
     control.InterconnectedSystem
-        States: the plant errors ``plant_eta_e … plant_e22`` then, with the
-        HGO, its errors ``estimator_eta_hat_e … estimator_xi22_hat_e``.
+        States: the plant errors ``plant_eta_e … plant_e22`` then, with an
+        observer, its errors ``estimator_eta_hat_e … estimator_xi22_hat_e``
+        (and the extended HGO's ``estimator_sigma1_hat_e, …_sigma2_hat_e``).
         Closed: no inputs, outputs ``tau_r, tau_l, s1, s2``. Broken: the
         inputs and outputs of :data:`BREAKS` of the broken channels.
     """

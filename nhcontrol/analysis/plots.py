@@ -42,8 +42,9 @@ def plot_hgo_poles(observer: dict):
     ax[0].legend(fontsize=8)
     eps = np.array([row["eps"] for row in sweep])
     mags = np.array([np.abs(_complex(row["poles"])[1:]) for row in sweep])
-    for i, name in enumerate(("ξ1 pair", "ξ1 pair", "ξ2 pair", "ξ2 pair")[::2]):
-        ax[1].loglog(eps, mags[:, 2 * i], "o-", label=f"|λ| of the {name}")
+    per_channel = mags.shape[1] // 2  # 2 (HGO pairs) or 3 (extended HGO cubics)
+    for i, name in enumerate(("ξ1 channel", "ξ2 channel")):
+        ax[1].loglog(eps, mags[:, per_channel * i], "o-", label=f"|λ| of the {name}")
     ax[1].loglog(eps, np.full(eps.shape, observer["gains"]["L_eta"]), "s--", label="|λ| of η̂ (Lη)")
     ax[1].loglog(eps, mags[0, 0] * eps[0] / eps, "k:", label="∝ 1/ε")
     ax[1].set(xlabel="ε", ylabel="|λ| [rad/s]", title="pole magnitude versus ε")
@@ -69,14 +70,14 @@ def plot_closed_loop_poles(closed_loop: dict, other_poles, other_name: str):
 
 
 def plot_bode(loops: dict, brk: str, channels, omega=None):
-    """Bode plots of the loop-at-a-time L of ``brk``, state vs HGO, both channels.
+    """Bode plots of the loop-at-a-time L of ``brk``, state vs observer, both channels.
 
     From 1e-3 rad/s: below it the curves are set by the open-loop poles at
     the origin, which the linearization resolves only to round-off.
     """
     omega = np.logspace(-3, 5, 1500) if omega is None else omega
     systems, labels = [], []
-    for est in ("state", "hgo"):
+    for est in ("state", "hgo", "ehgo"):
         for ch in channels:
             if (est, brk, ch) in loops:
                 systems.append(loops[(est, brk, ch)])

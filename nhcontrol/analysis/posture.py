@@ -36,15 +36,20 @@ POSTURE_POINT = (5.0, 5.0, 0.0)
 
 
 def _error_state(cfg: AnalysisConfig, loop, pose):
-    """Loop state at ``pose`` at rest: e = T(x) (the reference is zero), ê = e."""
+    """Loop state at ``pose`` at rest: e = T(x) (the reference is zero), ê = e, σ̂ = 0."""
     from ..systems.wmr import body_to_wheel, normal_form
     p = cfg.true_params.array
     z = normal_form(np.array([*pose, *body_to_wheel(0.0, 0.0, p)]), p)
-    return np.concatenate([z, z])[:loop.nstates]
+    x = np.zeros(loop.nstates)
+    x[:5] = z
+    if loop.nstates > 5:
+        x[5:10] = z
+    return x
 
 
 def _heading_indices(labels):
-    names = ["plant_e11", "plant_e12", "estimator_xi11_hat_e", "estimator_xi12_hat_e"]
+    names = ["plant_e11", "plant_e12", "estimator_xi11_hat_e", "estimator_xi12_hat_e",
+             "estimator_sigma1_hat_e"]
     return [labels.index(n) for n in names if n in labels]
 
 
@@ -55,7 +60,8 @@ def heading_block(cfg: AnalysisConfig, pose: Sequence[float] = POSTURE_POINT):
     -------
     A : ndarray
         The closed-loop matrix restricted to Σ1: ``plant_e11, plant_e12``
-        (+ the HGO's ``estimator_xi11_hat_e, estimator_xi12_hat_e``).
+        (+ the observer's ``estimator_xi11_hat_e, estimator_xi12_hat_e`` and
+        the extended HGO's ``estimator_sigma1_hat_e``).
     decoupling : float
         max |∂(Σ1 rates)/∂(other states)| relative to max |A|: 0 when the
         position loop does not feed the heading loop.
@@ -90,8 +96,8 @@ def heading_analysis(cfg: AnalysisConfig, pose: Sequence[float] = POSTURE_POINT,
     Returns
     -------
     dict
-        ``poles`` (Σ1 closed loop with ``cfg.estimator``; with the HGO also
-        its channel-1 error poles), ``analytic`` (roots of s² + K2 s + K1,
+        ``poles`` (Σ1 closed loop with ``cfg.estimator``; with an observer
+        also its channel-1 error poles), ``analytic`` (roots of s² + K2 s + K1,
         K1 = 1 + k1 γ1/μ1, K2 = k1 + γ1/μ1), ``max_relative_error``,
         ``hurwitz``, ``decoupling``, ``c2`` (``margin_linearized``: min of
         trace² − 4 det over the band, ``margin_c2_function``: ``c2_margin``,
@@ -104,10 +110,10 @@ def heading_analysis(cfg: AnalysisConfig, pose: Sequence[float] = POSTURE_POINT,
     slope = g.gamma1 / g.mu1
     analytic = np.roots([1.0, g.k1 + slope, 1.0 + g.k1 * slope]).astype(complex)
     poles = np.linalg.eigvals(A)
-    if cfg.estimator == "hgo":
+    if cfg.estimator != "state":
         from .observer import analytic_hgo_poles
-        h = cfg.hgo_gains
-        analytic = np.concatenate([analytic, analytic_hgo_poles(h)[1:3]])
+        n1 = 3 if cfg.estimator == "ehgo" else 2  # channel 1's error poles
+        analytic = np.concatenate([analytic, analytic_hgo_poles(cfg.hgo_gains)[1:1 + n1]])
     poles, rel = match_poles(poles, analytic)
 
     return {"pose": list(pose), "poles": poles, "analytic": analytic,

@@ -92,8 +92,9 @@ def _separation(cfg: AnalysisConfig, hgo_poles: np.ndarray) -> float:
     sf, _ = closed_loop_poles(replace(cfg, estimator="state"))
     loop = analysis_loop(cfg)
     A = linearize(loop, np.zeros(loop.nstates), []).A
-    n = 5
-    M = np.block([[np.eye(n), np.zeros((n, n))], [np.eye(n), -np.eye(n)]])  # ê → e − ê
+    n, m = 5, loop.nstates - 5  # plant errors; observer errors (σ̂ of the extended HGO too)
+    lift = np.vstack([np.eye(n), np.zeros((m - n, n))])
+    M = np.block([[np.eye(n), np.zeros((n, m))], [lift, -np.eye(m)]])  # ê → e − ê, σ̂ → −σ̂
     obs = np.linalg.eigvals((M @ A @ M)[n:, n:])
     union = np.concatenate([sf["poles"], obs])
     _, rel = match_poles(hgo_poles, union)
@@ -150,10 +151,14 @@ def _summary(margins: dict) -> dict:
 
 
 def _eps_margin_sweep(cfg: AnalysisConfig, eps_values, omega) -> list[dict]:
-    """Closed-loop Hurwitz and torque-break margins of the HGO loop versus ε."""
+    """Closed-loop Hurwitz and torque-break margins of the observer loop versus ε.
+
+    The observer is ``cfg``'s (the HGO when ``cfg`` is state feedback).
+    """
     rows = []
+    observer = "hgo" if cfg.estimator == "state" else cfg.estimator
     for eps in eps_values:
-        c = replace(cfg, estimator="hgo", eps=float(eps))
+        c = replace(cfg, estimator=observer, eps=float(eps))
         sec, x_op = closed_loop_poles(c)
         row = {"eps": float(eps), "hurwitz": sec["hurwitz"], "max_real": sec["max_real"]}
         if sec["hurwitz"]:
@@ -212,7 +217,7 @@ def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP
         return Analysis(cfg, _jsonable(report), loops)
 
     section, x_op = closed_loop_poles(cfg)
-    if cfg.estimator == "hgo" and cfg.uncertainty == 0:
+    if cfg.estimator != "state" and cfg.uncertainty == 0:
         section["separation_residual"] = _separation(cfg, section["poles"])
     report["closed_loop"] = section
     report["eps_sweep"] = _eps_margin_sweep(cfg, eps_values, omega)

@@ -36,9 +36,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                     "Hurwitz verdicts, gain/phase/stability/disk margins; keys in "
                     "docs/analysis.md) and PNG figures.")
     p.add_argument("--scenario", default="tracking", choices=["tracking", "posture"])
-    p.add_argument("--estimator", default="hgo", choices=["state", "hgo"],
-                   help="loop to analyse (default hgo; the other one is computed for "
-                        "comparison)")
+    p.add_argument("--estimator", default="hgo", choices=["state", "hgo", "ehgo"],
+                   help="loop to analyse (default hgo; ehgo: the extended HGO; state "
+                        "feedback is computed too, for comparison)")
     p.add_argument("--eps", type=positive_float, default=None,
                    help="HGO epsilon (default: the scenario's 0.01)")
     p.add_argument("--uncertainty", type=finite_float, default=0.0, metavar="F",
@@ -48,7 +48,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="override a BSMC gain (k1, k3, k4, a1, a2, gamma1, gamma2, mu1, mu2, "
                         "delta, tau_max); repeatable")
     p.add_argument("--observer", type=name_value, action="append", default=[],
-                   metavar="NAME=V", help="override an HGO gain (h11, h12, h21, h22, eps1, "
+                   metavar="NAME=V", help="override an observer gain (HGO: h11, h12, h21, h22, "
+                                          "eps1, eps2, L_eta; extended HGO: a11 ... a23, eps1, "
                                           "eps2, L_eta); repeatable")
     p.add_argument("--eps-sweep", type=float_list, default=None, metavar="E1,E2,...",
                    help="epsilon grid of the sweeps (default 0.001,...,0.1)")
