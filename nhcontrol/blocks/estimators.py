@@ -294,6 +294,37 @@ def _finite(name: str, value) -> float:
     return v
 
 
+#: Hurwitz test of a monic polynomial by its lower coefficients (Routh), and what it needs.
+_HURWITZ = {
+    2: (lambda a: a[0] > 0 and a[1] > 0, "{0} > 0 and {1} > 0"),
+    3: (lambda a: a[0] > 0 and a[2] > 0 and a[0] * a[1] > a[2], "{0} > 0, {2} > 0 and {0} {1} > {2}"),
+}
+
+
+def _polynomial(keys) -> str:
+    n = len(keys)
+    powers = [f" s^{n - 1 - j}" if n - 1 - j > 1 else " s" if n - 1 - j == 1 else ""
+              for j in range(n)]
+    return " + ".join([f"s^{n}"] + [k + p for k, p in zip(keys, powers)])
+
+
+def _validate_observer(label: str, names, values, degree: int) -> np.ndarray:
+    """Finite gains, a Hurwitz polynomial per channel, εi > 0, Lη > 0; the kernel vector."""
+    g = {k: _finite(f"{label} gain {k}", v) for k, v in zip(names, values)}
+    test, needs = _HURWITZ[degree]
+    for i in (1, 2):
+        keys = names[(i - 1) * degree:i * degree]
+        if not test([g[k] for k in keys]):
+            shown = ", ".join(f"{k}={g[k]!r}" for k in keys)
+            raise ValueError(f"{label} gains {shown}: {_polynomial(keys)} is not Hurwitz "
+                             f"(needs {needs.format(*keys)})")
+        if not g[f"eps{i}"] > 0:
+            raise ValueError(f"{label} gain eps{i} must be > 0, got {g[f'eps{i}']!r}")
+    if not g["L_eta"] > 0:
+        raise ValueError(f"{label} gain L_eta must be > 0, got {g['L_eta']!r}")
+    return np.array([g[k] for k in names])
+
+
 def validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta) -> np.ndarray:
     """Check the observer gains and return the kernel vector.
 
@@ -304,19 +335,7 @@ def validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta) -> np.ndarray:
         second-order polynomial is Hurwitz iff hi,1 > 0 and hi,2 > 0); if
         εi ≤ 0 or Lη ≤ 0.
     """
-    g = dict(zip(HGO_GAIN_NAMES, (h11, h12, h21, h22, eps1, eps2, L_eta)))
-    g = {k: _finite(f"HGO gain {k}", v) for k, v in g.items()}
-    for i in (1, 2):
-        a, b = g[f"h{i}1"], g[f"h{i}2"]
-        if not (a > 0 and b > 0):
-            raise ValueError(
-                f"HGO gains h{i}1={a!r}, h{i}2={b!r}: s^2 + h{i}1 s + h{i}2 is not "
-                f"Hurwitz (needs h{i}1 > 0 and h{i}2 > 0)")
-        if not g[f"eps{i}"] > 0:
-            raise ValueError(f"HGO gain eps{i} must be > 0, got {g[f'eps{i}']!r}")
-    if not g["L_eta"] > 0:
-        raise ValueError(f"HGO gain L_eta must be > 0, got {g['L_eta']!r}")
-    return np.array([g[k] for k in HGO_GAIN_NAMES])
+    return _validate_observer("HGO", HGO_GAIN_NAMES, (h11, h12, h21, h22, eps1, eps2, L_eta), 2)
 
 
 def extended_gains(h1: float, h2: float, rho: float | None = None) -> tuple[float, float, float]:
@@ -340,20 +359,8 @@ def validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta) -> np.n
         Hurwitz (Routh: ai,1 > 0, ai,3 > 0 and ai,1 ai,2 > ai,3); if εi ≤ 0
         or Lη ≤ 0.
     """
-    g = dict(zip(EHGO_GAIN_NAMES, (a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)))
-    g = {k: _finite(f"EHGO gain {k}", v) for k, v in g.items()}
-    for i in (1, 2):
-        a1, a2, a3 = g[f"a{i}1"], g[f"a{i}2"], g[f"a{i}3"]
-        if not (a1 > 0 and a3 > 0 and a1 * a2 > a3):
-            raise ValueError(
-                f"EHGO gains a{i}1={a1!r}, a{i}2={a2!r}, a{i}3={a3!r}: s^3 + a{i}1 s^2 + "
-                f"a{i}2 s + a{i}3 is not Hurwitz (needs a{i}1 > 0, a{i}3 > 0 and "
-                f"a{i}1 a{i}2 > a{i}3)")
-        if not g[f"eps{i}"] > 0:
-            raise ValueError(f"EHGO gain eps{i} must be > 0, got {g[f'eps{i}']!r}")
-    if not g["L_eta"] > 0:
-        raise ValueError(f"EHGO gain L_eta must be > 0, got {g['L_eta']!r}")
-    return np.array([g[k] for k in EHGO_GAIN_NAMES])
+    return _validate_observer("EHGO", EHGO_GAIN_NAMES,
+                              (a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta), 3)
 
 
 def _pose_guess(xhat0: Sequence[float]) -> np.ndarray:
