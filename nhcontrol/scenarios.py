@@ -39,6 +39,12 @@ class Scenario:
     ofb_tau_max: float = math.inf
     notes: str = field(default="", compare=False)
 
+    def hgo_gains(self, eps: float | None = None) -> dict[str, float]:
+        """The HGO's keyword gains ``h11 … L_eta``, with ε1 = ε2 = ``eps`` (default ``self.eps``)."""
+        e = self.eps if eps is None else eps
+        return dict(zip(("h11", "h12", "h21", "h22"), self.observer), eps1=e, eps2=e,
+                    L_eta=self.L_eta)
+
 
 # Tracking gains of Section 8 with the damped inverse δ = 0.01 (the C1 remedy,
 # see nhcontrol.blocks.bsmc); δ = 0 is the paper's law exactly.

@@ -127,23 +127,18 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
             raise ValueError("measurement noise needs an estimator (hgo, ehgo or ekf); "
                              "the state estimator passes the true state through")
     else:
-        from .blocks.estimators import ehgo_estimator, ekf_estimator, extended_gains, hgo_estimator
+        from .blocks.estimators import (ehgo_estimator, ekf_estimator, extend_hgo_gains,
+                                        hgo_estimator)
         from .blocks.sensors import sensor
         hat = _pose(scenario.xhat0 if xhat0 is None else xhat0, "xhat0")
         blocks["sensor"] = sensor(noise_std=noise, seed=seed, Ts=sample_time)
         if estimator in ("hgo", "ehgo"):
             sc = scenario if not path.is_posture else get_scenario("posture")
-            h11, h12, h21, h22 = sc.observer
-            e = sc.eps if eps is None else eps
-            if estimator == "hgo":
-                blocks["estimator"] = hgo_estimator(h11=h11, h12=h12, h21=h21, h22=h22, eps1=e,
-                                                    eps2=e, L_eta=sc.L_eta, p0=nominal,
-                                                    xhat0=hat)
-            else:  # the same pairs, each times (s + sqrt(hi2)): one state more, no retuning
-                (a11, a12, a13), (a21, a22, a23) = extended_gains(h11, h12), extended_gains(h21, h22)
-                blocks["estimator"] = ehgo_estimator(a11, a12, a13, a21, a22, a23, eps1=e,
-                                                     eps2=e, L_eta=sc.L_eta, p0=nominal,
-                                                     xhat0=hat)
+            hgo = sc.hgo_gains(eps)
+            # the extended HGO: the same pairs, each times (s + sqrt(hi2)), no retuning
+            blocks["estimator"] = (hgo_estimator(**hgo, p0=nominal, xhat0=hat) if estimator == "hgo"
+                                   else ehgo_estimator(**extend_hgo_gains(hgo), p0=nominal,
+                                                       xhat0=hat))
             x_est0 = blocks["estimator"].initial_state
         else:
             blocks["estimator"] = ekf_estimator(sample_time, p0=nominal, xhat0=hat,

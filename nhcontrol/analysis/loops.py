@@ -39,8 +39,8 @@ import numpy as np
 
 from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
                            estimate_to_normal, TERM_NAMES)
-from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, ehgo_estimator, extended_gains,
-                                 hgo_estimator, state_estimator)
+from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, ehgo_estimator,
+                                 extend_hgo_gains, hgo_estimator, state_estimator)
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..scenarios import get_scenario
@@ -136,16 +136,11 @@ class AnalysisConfig:
 
         HGO gains ``h11 … L_eta``; for ``estimator="ehgo"`` the extended
         HGO's ``a11 … L_eta``, made from the scenario's pairs by
-        :func:`~nhcontrol.blocks.estimators.extended_gains`.
+        :func:`~nhcontrol.blocks.estimators.extend_hgo_gains`.
         """
-        sc = self._scenario
-        h11, h12, h21, h22 = sc.observer
+        g = self._scenario.hgo_gains()
         if self.estimator == "ehgo":
-            g = dict(zip(("a11", "a12", "a13"), extended_gains(h11, h12)))
-            g |= dict(zip(("a21", "a22", "a23"), extended_gains(h21, h22)))
-        else:
-            g = dict(h11=h11, h12=h12, h21=h21, h22=h22)
-        g |= dict(eps1=sc.eps, eps2=sc.eps, L_eta=sc.L_eta)
+            g = extend_hgo_gains(g)
         g.update(self.observer)
         if self.eps is not None:
             g.update(eps1=self.eps, eps2=self.eps)

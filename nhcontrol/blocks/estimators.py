@@ -66,6 +66,7 @@ __all__ = [
     "ehgo_rhs",
     "output_errors",
     "extended_gains",
+    "extend_hgo_gains",
     "validate_ehgo_gains",
     "ehgo_estimator",
     "estimate_output",
@@ -542,8 +543,12 @@ class _WMRFilter(ExtendedKalmanFilter):
         self.x = plant_step(self.x, u, self._p, self._dt)
 
 
-def _extended(hgo: Mapping[str, float]) -> dict[str, float]:
-    """Extended-observer gains from HGO gains by :func:`extended_gains`."""
+def extend_hgo_gains(hgo: Mapping[str, float]) -> dict[str, float]:
+    """Extended-observer gains ``a11 … L_eta`` from HGO gains ``h11 … L_eta``.
+
+    Each channel's pair becomes a cubic by :func:`extended_gains`; ε1, ε2
+    and Lη are kept.
+    """
     out = {}
     for i in (1, 2):
         out |= dict(zip((f"a{i}1", f"a{i}2", f"a{i}3"),
@@ -552,8 +557,8 @@ def _extended(hgo: Mapping[str, float]) -> dict[str, float]:
 
 
 #: Extended-observer gains from the paper's HGO gains (:func:`extended_gains`).
-EHGO_TRACKING = _extended(HGO_TRACKING)
-EHGO_POSTURE = _extended(HGO_POSTURE)
+EHGO_TRACKING = extend_hgo_gains(HGO_TRACKING)
+EHGO_POSTURE = extend_hgo_gains(HGO_POSTURE)
 
 
 def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING["a12"],
@@ -570,7 +575,8 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
     :mod:`nhcontrol.outputfeedback`). This observer estimates σ as a third
     state of each chain, so only σ̇ is unknown to it and the velocity error
     drops to ε² (ai,1/ai,3) |σ̇|: at the paper's ε, 3 rad/s disturbance
-    and gains from :func:`extended_gains`, about 30× smaller. Same inputs
+    and gains from :func:`extended_gains`, 37× (posture) to 71× (tracking)
+    smaller. Same inputs
     and outputs as :func:`hgo_estimator`: it swaps in for the HGO.
 
     Parameters

@@ -425,9 +425,7 @@ def derived_closed_loop(model: DerivedModel, reference="circle", estimator: str 
     if estimator == "state":
         blocks["estimator"] = derived_state_estimator(model, true)
     elif estimator == "hgo":
-        h11, h12, h21, h22 = sc.observer
-        obs = dict(h11=h11, h12=h12, h21=h21, h22=h22, eps1=sc.eps, eps2=sc.eps,
-                   L_eta=sc.L_eta) | dict(observer or {})
+        obs = sc.hgo_gains() | dict(observer or {})
         blocks["estimator"] = derived_hgo_estimator(
             model, **obs, p0=nominal, xhat0=sc.xhat0 if xhat0 is None else xhat0)
         blocks["sensor"] = sensor()
