@@ -495,21 +495,30 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
     """
     gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
     p0 = p0 or WMRParameters()
+    return _observer_block(hgo_rhs, validate_hgo_gains, HGO_GAIN_NAMES, HGO_PREFIX, HGO_STATES,
+                           gains, p0, hgo_initial_state(xhat0, p0), name)
+
+
+def _observer_block(rhs, validate, gain_names, prefix, states, gains, p0, z0, name):
+    """Block of an observer kernel ``rhs(zh, meas, tau, gains, p0)``.
+
+    Inputs :data:`ESTIMATOR_INPUTS`; the output reads the normal-form
+    estimate, the first five states; params ``<prefix><gain>`` (validated
+    by ``validate`` when overridden) and the nominal model.
+    """
     pdefault = p0.array
-    z0 = hgo_initial_state(xhat0, p0)
 
     def updfcn(t, zh, u, prm):
-        return hgo_rhs(zh, u[:3], u[3:5],
-                       _gains(prm, gains, HGO_PREFIX, HGO_GAIN_NAMES, validate_hgo_gains),
-                       params_array(prm, HGO_PREFIX, pdefault))
+        return rhs(zh, u[:3], u[3:5], _gains(prm, gains, prefix, gain_names, validate),
+                   params_array(prm, prefix, pdefault))
 
     def outfcn(t, zh, u, prm):
-        return estimate_output(zh, params_array(prm, HGO_PREFIX, pdefault))
+        return estimate_output(zh[:5], params_array(prm, prefix, pdefault))
 
-    params = {HGO_PREFIX + k: float(v) for k, v in zip(HGO_GAIN_NAMES, gains)}
-    params |= p0.to_params(HGO_PREFIX)
+    params = {prefix + k: float(v) for k, v in zip(gain_names, gains)}
+    params |= p0.to_params(prefix)
     sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(ESTIMATOR_INPUTS),
-                   states=list(HGO_STATES), outputs=list(ESTIMATE_SIGNALS), params=params)
+                   states=list(states), outputs=list(ESTIMATE_SIGNALS), params=params)
     sys.initial_state = z0
     return sys
 
@@ -616,23 +625,9 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
     """
     gains = validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)
     p0 = p0 or WMRParameters()
-    pdefault = p0.array
     z0 = np.concatenate([hgo_initial_state(xhat0, p0), np.zeros(2)])
-
-    def updfcn(t, zh, u, prm):
-        return ehgo_rhs(zh, u[:3], u[3:5],
-                        _gains(prm, gains, EHGO_PREFIX, EHGO_GAIN_NAMES, validate_ehgo_gains),
-                        params_array(prm, EHGO_PREFIX, pdefault))
-
-    def outfcn(t, zh, u, prm):
-        return estimate_output(zh[:5], params_array(prm, EHGO_PREFIX, pdefault))
-
-    params = {EHGO_PREFIX + k: float(v) for k, v in zip(EHGO_GAIN_NAMES, gains)}
-    params |= p0.to_params(EHGO_PREFIX)
-    sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(ESTIMATOR_INPUTS),
-                   states=list(EHGO_STATES), outputs=list(ESTIMATE_SIGNALS), params=params)
-    sys.initial_state = z0
-    return sys
+    return _observer_block(ehgo_rhs, validate_ehgo_gains, EHGO_GAIN_NAMES, EHGO_PREFIX,
+                           EHGO_STATES, gains, p0, z0, name)
 
 
 def ekf_initial_state(xhat0: Sequence[float] = XHAT0_TRACKING,
