@@ -331,6 +331,17 @@ def _lu_solve(lu, piv, x):
 
 
 @_jit
+def _column_difference(t, y, f, j, step, codes, prm):
+    """f(y + step e_j) − f(y), its largest entry and that entry's scale (SciPy's test)."""
+    yj = y.copy()
+    yj[j] = y[j] + step
+    f_new = loop_rhs(t, yj, codes, prm)
+    df = f_new - f
+    k = np.argmax(np.abs(df))
+    return df, abs(df[k]), max(abs(f[k]), abs(f_new[k]))
+
+
+@_jit
 def _num_jac(t, y, f, threshold, factor, codes, prm):
     """Forward-difference Jacobian with SciPy's adaptive step ``factor`` (updated in place)."""
     n = y.shape[0]
@@ -346,25 +357,14 @@ def _num_jac(t, y, f, threshold, factor, codes, prm):
     jac = np.empty((n, n))
     nfev = 0
     for j in range(n):
-        yj = y.copy()
-        yj[j] += h[j]
-        f_new = loop_rhs(t, yj, codes, prm)
-        df = f_new - f
+        df, max_diff, scale = _column_difference(t, y, f, j, h[j], codes, prm)
         nfev += 1
-        k = np.argmax(np.abs(df))
-        max_diff = abs(df[k])
-        scale = max(abs(f[k]), abs(f_new[k]))
         if max_diff < _JAC_DIFF_REJECT * scale:
             # the difference drowned in round-off: retry with a larger step
             new_factor = 10.0 * factor[j]
             h_new = (y[j] + new_factor * y_scale[j]) - y[j]
-            yj[j] = y[j] + h_new
-            f_retry = loop_rhs(t, yj, codes, prm)
-            df_new = f_retry - f
+            df_new, max_new, scale_new = _column_difference(t, y, f, j, h_new, codes, prm)
             nfev += 1
-            k_new = np.argmax(np.abs(df_new))
-            max_new = abs(df_new[k_new])
-            scale_new = max(abs(f[k_new]), abs(f_retry[k_new]))
             if max_diff * scale_new < max_new * scale:
                 factor[j] = new_factor
                 h[j] = h_new
