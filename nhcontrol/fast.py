@@ -98,9 +98,7 @@ def _reference(code, t, pp):
 
 @_jit
 def _n_estimator_states(code):
-    if code == EST_HGO:
-        return 5
-    return 7 if code == EST_EHGO else 0
+    return _EST_STATES[code]
 
 
 @_jit

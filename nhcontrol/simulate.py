@@ -127,18 +127,16 @@ def build(reference="circle", controller="bsmc", estimator="state", uncertainty=
             raise ValueError("measurement noise needs an estimator (hgo, ehgo or ekf); "
                              "the state estimator passes the true state through")
     else:
-        from .blocks.estimators import (ehgo_estimator, ekf_estimator, extend_hgo_gains,
-                                        hgo_estimator)
+        from .blocks.estimators import ekf_estimator, extend_hgo_gains, observer_estimator
         from .blocks.sensors import sensor
         hat = _pose(scenario.xhat0 if xhat0 is None else xhat0, "xhat0")
         blocks["sensor"] = sensor(noise_std=noise, seed=seed, Ts=sample_time)
         if estimator in ("hgo", "ehgo"):
             sc = scenario if not path.is_posture else get_scenario("posture")
-            hgo = sc.hgo_gains(eps)
-            # the extended HGO: the same pairs, each times (s + sqrt(hi2)), no retuning
-            blocks["estimator"] = (hgo_estimator(**hgo, p0=nominal, xhat0=hat) if estimator == "hgo"
-                                   else ehgo_estimator(**extend_hgo_gains(hgo), p0=nominal,
-                                                       xhat0=hat))
+            gains_obs = sc.hgo_gains(eps)
+            if estimator == "ehgo":  # the same pairs, each times (s + sqrt(hi2)), no retuning
+                gains_obs = extend_hgo_gains(gains_obs)
+            blocks["estimator"] = observer_estimator(gains_obs, p0=nominal, xhat0=hat)
             x_est0 = blocks["estimator"].initial_state
         else:
             blocks["estimator"] = ekf_estimator(sample_time, p0=nominal, xhat0=hat,

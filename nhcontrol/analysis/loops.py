@@ -39,8 +39,8 @@ import numpy as np
 
 from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
                            estimate_to_normal, TERM_NAMES)
-from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, ehgo_estimator,
-                                 extend_hgo_gains, hgo_estimator, state_estimator)
+from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, extend_hgo_gains,
+                                 observer_estimator, state_estimator)
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..scenarios import get_scenario
@@ -149,8 +149,7 @@ class AnalysisConfig:
 
     def observer_block(self, gains: Mapping[str, float] | None = None) -> ct.NonlinearIOSystem:
         """The HGO or extended-HGO block with ``gains`` (default :attr:`hgo_gains`)."""
-        factory = ehgo_estimator if self.estimator == "ehgo" else hgo_estimator
-        return factory(**(self.hgo_gains if gains is None else gains), p0=self.nominal)
+        return observer_estimator(self.hgo_gains if gains is None else gains, p0=self.nominal)
 
     @property
     def nominal(self) -> WMRParameters:

@@ -27,7 +27,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..blocks.estimators import EHGO_GAIN_NAMES, ehgo_estimator, hgo_estimator
+from ..blocks.estimators import is_extended, observer_estimator
 from ..blocks.plant import PLANT_INPUTS, PLANT_STATES, wmr_plant
 from ..blocks.sensors import sensor
 from ..systems.wmr import WMRParameters, body_to_wheel, normal_form
@@ -47,10 +47,6 @@ def _normal_form_block(p0: WMRParameters) -> ct.NonlinearIOSystem:
     p = p0.array
     return ct.nlsys(None, lambda t, x, u, prm: normal_form(np.ascontiguousarray(u), p),
                     inputs=list(PLANT_STATES), outputs=5, name="normal_form")
-
-
-def _is_extended(gains: Mapping[str, float]) -> bool:
-    return set(gains) == set(EHGO_GAIN_NAMES)
 
 
 def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None,
@@ -75,7 +71,7 @@ def hgo_error_matrix(gains: Mapping[str, float], p0: WMRParameters | None = None
         max |∂ε̃̇/∂δx| relative to max |A_err| (0: the error is autonomous).
     """
     p0 = p0 or WMRParameters()
-    hgo = (ehgo_estimator if _is_extended(gains) else hgo_estimator)(**gains, p0=p0)
+    hgo = observer_estimator(gains, p0=p0)
     composite = ct.interconnect([wmr_plant(p0), sensor(), hgo], inplist=list(PLANT_INPUTS),
                                 outlist=list(hgo.output_labels), check_unused=False)
     x_rest = np.array([*pose, *body_to_wheel(0.0, 0.0, p0.array)])
@@ -96,7 +92,7 @@ def analytic_hgo_poles(gains: Mapping[str, float]) -> np.ndarray:
     """
     poles = [-float(gains["L_eta"])]
     for i in (1, 2):
-        coeffs = ([gains[f"a{i}{j}"] for j in (1, 2, 3)] if _is_extended(gains)
+        coeffs = ([gains[f"a{i}{j}"] for j in (1, 2, 3)] if is_extended(gains)
                   else [gains[f"h{i}1"], gains[f"h{i}2"]])
         poles += list(np.roots([1.0, *coeffs]) / gains[f"eps{i}"])
     return np.array(poles, dtype=complex)

@@ -69,6 +69,8 @@ __all__ = [
     "extend_hgo_gains",
     "validate_ehgo_gains",
     "ehgo_estimator",
+    "is_extended",
+    "observer_estimator",
     "estimate_output",
     "plant_step",
     "plant_step_jacobian",
@@ -563,6 +565,16 @@ def extend_hgo_gains(hgo: Mapping[str, float]) -> dict[str, float]:
         out |= dict(zip((f"a{i}1", f"a{i}2", f"a{i}3"),
                         extended_gains(hgo[f"h{i}1"], hgo[f"h{i}2"])))
     return out | {k: hgo[k] for k in ("eps1", "eps2", "L_eta")}
+
+
+def is_extended(gains: Mapping[str, float]) -> bool:
+    """Whether ``gains`` are the extended HGO's (``a11 … L_eta``) rather than the HGO's."""
+    return set(gains) == set(EHGO_GAIN_NAMES)
+
+
+def observer_estimator(gains: Mapping[str, float], **kwargs) -> ct.NonlinearIOSystem:
+    """The HGO or the extended HGO, chosen by the names of ``gains``; ``kwargs`` as theirs."""
+    return (ehgo_estimator if is_extended(gains) else hgo_estimator)(**gains, **kwargs)
 
 
 #: Extended-observer gains from the paper's HGO gains (:func:`extended_gains`).
