@@ -7,6 +7,7 @@ python-control's own functions, the params dict replaced by a vector:
 .. code-block:: python
 
     rhs(t, x, u, p) -> dx      # state derivative (omitted for a static block)
+    update(t, x, u, p) -> x+   # or: the next state of a discrete-time block
     out(t, x, u, p) -> y       # outputs
 
 ``dx`` and ``y`` are a tuple of floats or a 1-D float array.
@@ -52,7 +53,12 @@ class BlockKernels:
     out : numba dispatcher
         ``out(t, x, u, p) -> y``.
     rhs : numba dispatcher or None
-        ``rhs(t, x, u, p) -> dx``; None for a static block.
+        ``rhs(t, x, u, p) -> dx``; None for a static or a discrete-time block.
+    update : numba dispatcher or None
+        ``update(t, x, u, p) -> x_next``: the state one sample later, for a
+        block that is discrete time by nature (a delay line, a sensor with its
+        own rate, a discrete observer). Such a block lives only in a
+        sampled-data loop, and both paths call the kernel once a sample.
     params : tuple of str
         Names, in the block's params dict, of the entries of ``p``, in order.
     feedthrough : bool or tuple of str
@@ -67,6 +73,12 @@ class BlockKernels:
     rhs: Callable | None = None
     params: tuple[str, ...] = ()
     feedthrough: bool | tuple[str, ...] = True
+    update: Callable | None = None
+
+    @property
+    def step(self) -> Callable | None:
+        """The state kernel: ``update`` for a discrete block, else ``rhs``."""
+        return self.update if self.update is not None else self.rhs
 
     def reads(self, inputs) -> list[int]:
         """Indices of the inputs ``out`` reads (``inputs``: the block's input names)."""
@@ -95,10 +107,14 @@ def check_kernels(kernels: BlockKernels, nstates: int, ninputs: int, noutputs: i
         If a kernel is not a numba function, fails on float arrays of the
         block's sizes, or returns an array of the wrong length.
     """
+    role = "update" if kernels.update is not None else "rhs"
     probes = (("out", kernels.out, noutputs),) + (
-        (("rhs", kernels.rhs, nstates),) if nstates else ())
-    if nstates and kernels.rhs is None:
-        raise KernelError(f"{label} has {nstates} states but no rhs kernel")
+        ((role, kernels.step, nstates),) if nstates else ())
+    if nstates and kernels.step is None:
+        raise KernelError(f"{label} has {nstates} states but no rhs (or update) kernel")
+    if kernels.rhs is not None and kernels.update is not None:
+        raise KernelError(f"{label} has both an rhs and an update kernel: a block is "
+                          "continuous or discrete time, not both")
     x, u = np.zeros(nstates), np.zeros(ninputs)
     for what, fn, size in probes:
         if not _is_jitted(fn):
@@ -130,7 +146,8 @@ def param_vector(prm: Mapping[str, float], names: Sequence[str], default: np.nda
 def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Sequence[str],
                    states: Sequence[str] = (), params: Mapping[str, float],
                    validate: Callable[[np.ndarray], np.ndarray] | None = None,
-                   name: str, check: bool = True) -> ct.NonlinearIOSystem:
+                   name: str, check: bool = True, dt: float | None = None,
+                   table: np.ndarray | None = None) -> ct.NonlinearIOSystem:
     """A python-control block that calls ``kernels`` (its compiled form is ``sys.kernels``).
 
     Parameters
@@ -149,6 +166,13 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
         Block name.
     check : bool
         Probe the kernels once (:func:`check_kernels`).
+    dt : float, optional
+        Sample time of a discrete-time block (``kernels.update``); required
+        with it, refused without it.
+    table : array, optional
+        Fixed data appended to the kernel vector after the named params (a
+        pre-drawn noise sequence, a dropout pattern): ``p[len(params):]``.
+        Not a python-control param, so it is not overridden by ``params=``.
 
     Returns
     -------
@@ -158,27 +182,44 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
     missing = [k for k in names if k not in params]
     if missing:
         raise KernelError(f"block {name!r}: no default for the kernel parameter(s) {missing}")
+    if (kernels.update is not None) != (dt is not None):
+        raise KernelError(f"block {name!r}: an update kernel needs a sample time dt, and dt "
+                          "an update kernel")
     default = np.array([float(params[k]) for k in names])
+    extra = np.zeros(0) if table is None else np.ascontiguousarray(table, float).ravel()
     if check:
-        check_kernels(kernels, len(states), len(inputs), len(outputs), default, f"block {name!r}")
-    out, rhs = kernels.out, kernels.rhs
+        check_kernels(kernels, len(states), len(inputs), len(outputs),
+                      np.concatenate([default, extra]), f"block {name!r}")
+    out, rhs = kernels.out, kernels.step
+    full_default = np.concatenate([default, extra]) if extra.size else default
+    default_values = tuple(default.tolist())
     own = set(params)
     prefixes = {k.split("_", 1)[0] + "_" for k in own if "_" in k}
 
     checked = [None, -1]  # the params dict whose keys were checked, and its size
+    last = [None, full_default]  # the values last seen and their checked kernel vector
 
     def pvec(prm):
         # python-control hands every call of a run the same merged dict: check its
-        # keys once per dict (and again if keys are added), its values every call
-        if prm and (prm is not checked[0] or len(prm) != checked[1]):
+        # keys once per dict (and again if keys are added); its values are compared
+        # as a tuple, and only a change builds and validates a new vector
+        if not prm:
+            return full_default
+        if prm is not checked[0] or len(prm) != checked[1]:
             _unknown_keys(prm, own, prefixes, name)
             checked[0], checked[1] = prm, len(prm)
+        values = tuple([prm.get(k, d) for k, d in zip(names, default_values)])
+        if values == last[0]:
+            return last[1]
         try:
-            return param_vector(prm, names, default, validate)
+            p = param_vector(prm, names, default, validate)
         except ParameterError:
             raise
         except ValueError as exc:
             raise ParameterError(f"block {name!r}: {exc}") from None
+        p = full_default if p is default else (np.concatenate([p, extra]) if extra.size else p)
+        last[0], last[1] = values, p
+        return p
 
     def outfcn(t, x, u, prm):  # a kernel may return a tuple: python-control wants an array
         return np.asarray(out(float(t), np.asarray(x, float), np.asarray(u, float), pvec(prm)),
@@ -191,6 +232,8 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
                                   pvec(prm)), dtype=float)
 
     shape = dict(states=list(states)) if states else {}
+    if dt is not None:
+        shape["dt"] = dt
     sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(inputs) or 0, outputs=list(outputs),
                    params=dict(params), **shape)
     sys.kernels = kernels
