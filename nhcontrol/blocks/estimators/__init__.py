@@ -32,6 +32,7 @@ from .ekf import *  # noqa: F401,F403
 from .ekf import __all__ as _ekf
 from .sta import *  # noqa: F401,F403
 from .sta import __all__ as _sta
+from .odometry import *  # noqa: F401,F403
 from ...kernel import wrap_angle
 
 __all__ = [*_common, *_state, *_hgo, *_ehgo, *_ekf, *_sta, "wrap_angle"]
