@@ -33,7 +33,7 @@ def _estimate(x, u, p):
 
     A fresh measurement is the pose; otherwise the previous pose moves by the
     encoders' speeds, which are the mean speeds over the last sample
-    (midpoint heading: exact on an arc of constant speeds).
+    (midpoint heading: on an arc the step errs by v Ts (ω Ts)² / 24).
     """
     v, w = wheel_to_body(u[4], u[5], (p[0], 0.0, p[1]))  # it reads r = p[0], L = p[2]
     if u[3] > 0.5:
