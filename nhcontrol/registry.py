@@ -96,6 +96,13 @@ class EstimatorEntry:
     follows_plant : mapping
         Block params that take the true plant's values (state feedback
         converts wheel speeds with the true r, L): ``{param: plant name}``.
+    discrete_form : callable or None
+        ``discrete_form(spec, Ts, method) -> NonlinearIOSystem``: the
+        estimator as a discrete-time block at sample time ``Ts``, stepped by
+        ``method`` ("auto": its recommended one; see
+        :mod:`nhcontrol.blocks.estimators.discrete`), with the extra input
+        ``meas_fresh``. None: a sampled loop steps the continuous block by
+        RK4 (:mod:`nhcontrol.sampled`).
     """
 
     name: str
@@ -107,6 +114,7 @@ class EstimatorEntry:
     uses_eps: bool = False
     follows_plant: Mapping[str, str] = field(default_factory=dict)
     help: str = ""
+    discrete_form: Callable[[Any, float, str], Any] | None = None
 
 
 @dataclass(frozen=True)

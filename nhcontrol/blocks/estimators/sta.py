@@ -21,12 +21,13 @@ import numpy as np
 
 from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry
-from ...systems.wmr import WMRParameters, nf_rhs
-from .common import XHAT0_TRACKING, finite, observer_block, output_errors
-from .hgo import HGO_STATES, hgo_initial_state
+from ...systems.wmr import WMRParameters, nf_derivative
+from .common import XHAT0_TRACKING, finite, measured_errors, observer_block
+from .hgo import HGO_STATES, discrete_estimator_form, hgo_initial_state
 
 __all__ = ["STA_STATES", "STA_GAIN_NAMES", "STA_PREFIX", "STA_BOUNDS", "STA_TRACKING",
            "STA_POSTURE", "sta_smooth", "sta_injection", "sta_rhs", "sta_block_rhs",
+           "sta_injection_terms", "sta_derivative", "sta_block_rhs_tuple",
            "levant_gains", "sta_gains", "validate_sta_gains", "sta_estimator"]
 
 STA_STATES = HGO_STATES
@@ -126,6 +127,17 @@ def sta_smooth(e, delta):
 
 
 @kernel
+def sta_injection_terms(zh, meas, gains):
+    """Core of :func:`sta_injection`, as a 5-tuple."""
+    k11, k12, k21, k22 = gains[0], gains[1], gains[2], gains[3]
+    delta, l_eta = gains[4], gains[5]
+    e0, e1, e2 = measured_errors(zh, meas)
+    r1, s1 = sta_smooth(e1, delta)
+    r2, s2 = sta_smooth(e2, delta)
+    return l_eta * e0, k11 * r1, k12 * s1, k21 * r2, k22 * s2
+
+
+@kernel
 def sta_injection(zh, meas, gains):
     """The output-injection terms alone (they read the measured pose only).
 
@@ -133,18 +145,15 @@ def sta_injection(zh, meas, gains):
     ei = yi − ξ̂i,1 and φ1, φ2 of :func:`sta_smooth`;
     ``gains = [k11, k12, k21, k22, delta, L_eta]``.
     """
-    k11, k12, k21, k22 = gains[0], gains[1], gains[2], gains[3]
-    delta, l_eta = gains[4], gains[5]
-    e = output_errors(zh, meas)
-    r1, s1 = sta_smooth(e[1], delta)
-    r2, s2 = sta_smooth(e[2], delta)
-    out = np.empty(5)
-    out[0] = l_eta * e[0]
-    out[1] = k11 * r1
-    out[2] = k12 * s1
-    out[3] = k21 * r2
-    out[4] = k22 * s2
-    return out
+    return np.array(sta_injection_terms(zh, meas, gains))
+
+
+@kernel
+def sta_derivative(zh, meas, tau_r, tau_l, gains, p0):
+    """Core of :func:`sta_rhs`: the nominal model plus the injection, as a 5-tuple."""
+    m = nf_derivative(zh, tau_r, tau_l, p0)
+    i = sta_injection_terms(zh, meas, gains)
+    return m[0] + i[0], m[1] + i[1], m[2] + i[2], m[3] + i[3], m[4] + i[4]
 
 
 @kernel
@@ -173,17 +182,19 @@ def sta_rhs(zh, meas, tau, gains, p0):
         ξ̂̇i,2 = [ᾱ + Γ̄0 + β̄0 τ]i + ki2 φ2(ei) and
         η̂̇ = ξ̂1,2 ξ̂2,1 + Lη (ζ − η̂).
     """
-    out = nf_rhs(zh, tau, np.zeros(2), p0)
-    inj = sta_injection(zh, meas, gains)
-    for k in range(5):
-        out[k] += inj[k]
-    return out
+    return np.array(sta_derivative(zh, meas, tau[0], tau[1], gains, p0))
+
+
+@kernel
+def sta_block_rhs_tuple(t, x, u, p):
+    """Block kernel: u = [x_meas, y_meas, theta_meas, τr, τl], p = [gains (6), nominal (5)]."""
+    return sta_derivative(x, u, u[3], u[4], p[:6], p[6:])
 
 
 @kernel
 def sta_block_rhs(t, x, u, p):
-    """Block kernel: u = [x_meas, y_meas, theta_meas, τr, τl], p = [gains (6), nominal (5)]."""
-    return sta_rhs(x, u[:3], u[3:5], p[:6], p[6:])
+    """:func:`sta_block_rhs_tuple` as an array: the continuous block's kernel."""
+    return np.array(sta_block_rhs_tuple(t, x, u, p))
 
 
 def validate_sta_gains(k11, k12, k21, k22, delta, L_eta) -> np.ndarray:
@@ -311,4 +322,5 @@ ESTIMATORS.register(EstimatorEntry(
     "sta", build=lambda spec: sta_estimator(**spec.estimator_gains, p0=spec.nominal,
                                             xhat0=spec.xhat0),
     gains=sta_gains, validate=lambda g: validate_sta_gains(**g),
+    discrete_form=discrete_estimator_form,
     help="super-twisting sliding-mode observer (Davila, Fridman and Levant 2005)"))
