@@ -25,6 +25,7 @@ from .margins import mimo_disk_margin, siso_margins, stable_gain_interval
 from .observer import analytic_hgo_poles, eps_sweep, hgo_pole_check, velocity_error_bound
 from .posture import heading_analysis
 from .report import Analysis, analyze, write_analysis
+from .tradeoff import TradeoffResult, best_eps, predicted_best_eps, tradeoff_sweep
 
 __all__ = ["AnalysisConfig", "analysis_estimators", "analysis_loop", "close_loop", "linearize",
            "operating_point",
@@ -32,3 +33,4 @@ __all__ = ["AnalysisConfig", "analysis_estimators", "analysis_loop", "close_loop
            "eps_sweep", "hgo_pole_check", "velocity_error_bound", "heading_analysis", "Analysis", "analyze",
            "write_analysis"]
 __all__ += ["delay_margin", "delay_margins", "max_sample_time", "sample_time_margins"]
+__all__ += ["TradeoffResult", "best_eps", "predicted_best_eps", "tradeoff_sweep"]

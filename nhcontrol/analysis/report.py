@@ -21,6 +21,7 @@ from .margins import (frequency_grid, gain_margin_check, is_hurwitz, mimo_disk_m
                       nyquist_count, siso_margins, stable_gain_interval)
 from .observer import DEFAULT_EPS_SWEEP, HGO_EQUIVALENTS, hgo_pole_check
 from .posture import heading_analysis, heading_loop
+from .tradeoff import TradeoffResult, plot_tradeoff, tradeoff_csv, tradeoff_sweep
 
 __all__ = ["Analysis", "analyze", "write_analysis", "closed_loop_poles", "break_margins",
            "observer_section", "CHANNEL_NAMES"]
@@ -36,6 +37,7 @@ class Analysis:
     config: AnalysisConfig
     report: dict
     loops: dict = field(default_factory=dict)  # (estimator, brk, channel) -> SISO L
+    tradeoff: TradeoffResult | None = None
 
 
 def pairs(z) -> list:
@@ -239,8 +241,8 @@ def observer_section(cfg: AnalysisConfig, eps_values: Sequence[float]) -> dict:
 
 
 def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP,
-            omega: np.ndarray | None = None) -> Analysis:
-    """Run the whole analysis of ``cfg``.
+            omega: np.ndarray | None = None, tradeoff: dict | None = None) -> Analysis:
+    """Run the whole analysis of ``cfg``, and the ε trade-off sweep if asked.
 
     Parameters
     ----------
@@ -250,6 +252,10 @@ def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP
         for an observer without ε (the STA).
     omega : array, optional
         Frequency grid [rad/s] (default :func:`~nhcontrol.analysis.margins.frequency_grid`).
+    tradeoff : dict, optional
+        Keyword arguments of :func:`~nhcontrol.analysis.tradeoff.tradeoff_sweep`
+        (``{}``: its default grid). Default None: no sweep (it runs hundreds
+        of closed loops).
 
     Returns
     -------
@@ -261,8 +267,20 @@ def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP
         (``margins`` is None, with ``margins_skipped`` saying why, and the
         last three are absent, when the loop is not Hurwitz; ``eps_sweep`` is None,
         with ``eps_sweep_skipped``, for an observer without ε); for
-        ``posture``, ``heading``.
+        ``posture``, ``heading``; with ``tradeoff``, a ``tradeoff`` section
+        (:meth:`~nhcontrol.analysis.tradeoff.TradeoffResult.table`) and
+        ``Analysis.tradeoff``.
     """
+    analysis = _linear_analysis(cfg, eps_values, omega)
+    if tradeoff is not None:
+        analysis.tradeoff = tradeoff_sweep(**tradeoff)
+        analysis.report["tradeoff"] = analysis.tradeoff.table()
+    return analysis
+
+
+def _linear_analysis(cfg: AnalysisConfig, eps_values: Sequence[float],
+                     omega: np.ndarray | None) -> Analysis:
+    """:func:`analyze` without the trade-off sweep."""
     omega = frequency_grid() if omega is None else omega
     if cfg.sweeps_eps:
         own = cfg.hgo_gains["eps1"] if cfg.hgo_family else cfg.eps
@@ -316,11 +334,13 @@ def write_analysis(analysis: Analysis, out) -> list:
     Figures: ``hgo_poles.png`` always; for tracking ``closed_loop_poles.png``
     and, when both loops are Hurwitz, ``bode_torque.png``, ``bode_aux.png``,
     ``nyquist_torque.png``, ``nyquist_aux.png``, ``margins_vs_eps.png``; for
-    posture ``heading_poles.png``, ``bode_heading.png``, ``nyquist_heading.png``.
+    posture ``heading_poles.png``, ``bode_heading.png``, ``nyquist_heading.png``; with
+    the trade-off sweep ``tradeoff_circle.png``, ``tradeoff_posture.png`` (its
+    references) and ``tradeoff.csv``.
     """
     from pathlib import Path
 
-    from ..io import result_set, save_figure, write_json
+    from ..io import result_set, save_figure, write_json, write_text
     from . import plots
     out = Path(out)
     r, est = analysis.report, analysis.config.estimator
@@ -343,8 +363,13 @@ def write_analysis(analysis: Analysis, out) -> list:
         if r.get("eps_sweep"):
             figs["margins_vs_eps.png"] = lambda: plots.plot_margins_vs_eps(
                 r["eps_sweep"], r["comparison"]["state"], est if est != "state" else "hgo")
+    if analysis.tradeoff is not None:
+        for ref in analysis.tradeoff.settings["references"]:
+            figs[f"tradeoff_{ref}.png"] = lambda ref=ref: plot_tradeoff(analysis.tradeoff, ref)
     with result_set(out, command="analyze") as rs:  # all of the files, or none
         write_json(r, rs.file("analysis.json"))
+        if analysis.tradeoff is not None:
+            write_text(tradeoff_csv(analysis.tradeoff), rs.file("tradeoff.csv"))
         for name, make in figs.items():
             save_figure(make(), rs.file(name))
     return rs.paths

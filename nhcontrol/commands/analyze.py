@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from ..analysis import AnalysisConfig, analyze, write_analysis
 from ..analysis.loops import HGO_FAMILY, analysis_estimators
 from ..analysis.observer import DEFAULT_EPS_SWEEP
 from ..registry import ESTIMATORS, SYSTEMS
-from .args import out_dir, finite_float, float_list, name_value, positive_float
+from .args import out_dir, finite_float, float_list, name_value, positive_float, positive_int
 
 
 class _AnalysisChoices:
@@ -89,8 +90,54 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    metavar="NAME=V", help=_observer_help())
     p.add_argument("--eps-sweep", type=float_list, default=None, metavar="E1,E2,...",
                    help="epsilon grid of the sweeps (default 0.001,...,0.1)")
+    _add_tradeoff_options(p)
     p.add_argument("--out", type=out_dir, default=Path("out/analyze"), metavar="DIR")
     return p
+
+
+def _name_list(text: str) -> list[str]:
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def _add_tradeoff_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "the eps trade-off sweep", "closed-loop runs over eps x pose noise; steady tracking "
+        "error, best eps per noise and the theory's (docs/analysis.md, 'The eps trade-off')")
+    g.add_argument("--tradeoff", action="store_true",
+                   help="also run the sweep: DIR/tradeoff_REFERENCE.png, tradeoff.csv and "
+                        "analysis.json's 'tradeoff' (the default grid runs 360 loops)")
+    g.add_argument("--tradeoff-eps", type=float_list, default=None, metavar="E1,E2,...",
+                   help="eps grid (default 0.001,...,0.063, five a decade); the STA's "
+                        "delta = eps^2/2")
+    g.add_argument("--tradeoff-noise", type=float_list, default=None, metavar="S1,S2,...",
+                   help="pose-noise std grid [m and rad] (default 0,3e-5,1e-4,3e-4,1e-3,3e-3)")
+    g.add_argument("--tradeoff-references", type=_name_list, default=None,
+                   metavar="R1,R2", help="circle, posture (default both)")
+    g.add_argument("--tradeoff-estimators", type=_name_list, default=None, metavar="E1,...",
+                   help="hgo, ehgo, sta (default all three)")
+    g.add_argument("--tradeoff-t-final", type=positive_float, default=None, metavar="T",
+                   help="horizon of each run [s] (default the scenario's: 30 circle, "
+                        "10 posture); the steady error is over its last half")
+    g.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                   help="processes running the sweep (default 1)")
+
+
+_TRADEOFF_KEYS = {"tradeoff_eps": "eps", "tradeoff_noise": "noise",
+                  "tradeoff_references": "references", "tradeoff_estimators": "estimators",
+                  "tradeoff_t_final": "t_final"}
+
+
+def tradeoff_settings(args) -> dict | None:
+    """The sweep's keywords from the ``--tradeoff*`` options (None: no sweep)."""
+    given = {k: getattr(args, opt) for opt, k in _TRADEOFF_KEYS.items()
+             if getattr(args, opt) is not None}
+    if not args.tradeoff:
+        if given or args.workers != 1:
+            first = next(iter(given), "workers")
+            raise ValueError(f"--{'tradeoff-' if first != 'workers' else ''}"
+                             f"{first.replace('_', '-')} applies only with --tradeoff")
+        return None
+    return given
 
 
 def _fmt(x, unit=""):
@@ -132,8 +179,28 @@ def run(args) -> int:
                          estimator=args.estimator, eps=args.eps, system=args.system,
                          uncertainty=args.uncertainty, gains=dict(args.gain),
                          observer=dict(args.observer))
-    analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP)
+    sweep = tradeoff_settings(args)
+    if sweep is None or args.workers == 1:
+        analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP, tradeoff=sweep)
+    else:
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP,
+                               tradeoff={**sweep, "executor": pool})
     written = write_analysis(analysis, args.out)
-    print(f"{summary_line(analysis.report)}; wrote {args.out}/"
-          + ", ".join(p.name for p in written))
+    line = summary_line(analysis.report)
+    if analysis.tradeoff is not None:
+        line += "; " + tradeoff_line(analysis.report["tradeoff"])
+    print(f"{line}; wrote {args.out}/" + ", ".join(p.name for p in written))
     return 0
+
+
+def tradeoff_line(table: dict) -> str:
+    """The best eps at 1 mm of noise (or the largest sigma swept), per reference and observer."""
+    noise = table["settings"]["noise"]
+    sigma = min(noise, key=lambda v: abs(v - 1e-3))
+    picks = [b for b in table["best_eps"] if b["noise"] == sigma]
+    runs = table["runs"]
+    parts = [f"{b['reference']}/{b['estimator']} "
+             + ("none (all diverged)" if b["eps"] is None else f"{b['eps']:.3g}") for b in picks]
+    return (f"trade-off: {len(runs)} runs ({sum(r['diverged'] for r in runs)} diverged), "
+            f"best eps at {1e3 * sigma:g} mm: " + ", ".join(parts))
