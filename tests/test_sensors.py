@@ -289,26 +289,38 @@ def test_odometry_closes_the_loop_on_a_slow_late_pose_sensor():
 
 # ---------------------------------------------------------------- the doc's measurement
 
-CASES = {"1 kHz, no latency": None, "10 ms latency": dict(latency=0.01),
-         "20 Hz": dict(period=0.05), "20 Hz, 10 % dropouts": dict(period=0.05, dropout=0.1)}
+#: label: estimator, pose-sensor settings, encoder counts
+CASES = {"HGO, pose at 1 kHz": ("hgo", {}, None),
+         "HGO, 10 ms latency": ("hgo", dict(latency=0.01), None),
+         "HGO, 20 ms latency": ("hgo", dict(latency=0.02), None),
+         "HGO, 1 kHz, 10 % dropouts": ("hgo", dict(dropout=0.1), None),
+         "HGO, 100 Hz": ("hgo", dict(period=0.01), None),
+         "HGO, 50 Hz": ("hgo", dict(period=0.02), None),
+         "HGO, 33 Hz": ("hgo", dict(period=0.03), None),
+         "HGO, 20 Hz": ("hgo", dict(period=0.05), None),
+         "odometry, 20 Hz, 10 ms latency, 4096 counts": ("odometry",
+                                                         dict(period=0.05, latency=0.01), 4096)}
 
 
-def measure(t_final=10.0, after=5.0):
-    """Circle, BSMC + HGO at Ts = 1 ms: tracking and v̂ errors per pose-sensor setting."""
+def measure(t_final=10.0, after=5.0, cases=CASES):
+    """Circle, BSMC at Ts = 1 ms: tracking and v̂ errors per estimator and sensor setting."""
     rows = {}
-    for label, pose in CASES.items():
-        resp = run(sensor_loop(estimator="hgo", pose=pose or {}, t_final=t_final))
-        keep = resp.time >= after
-        ev = signal(resp, "v_hat") - signal(resp, "v")
-        rows[label] = (tracking_error(resp, after), float(np.sqrt(np.mean(ev[keep] ** 2))))
+    for label, (estimator, pose, counts) in cases.items():
+        resp = run(sensor_loop(estimator=estimator, pose=pose, counts=counts, t_final=t_final))
+        ev = (signal(resp, "v_hat") - signal(resp, "v"))[resp.time >= after]
+        rows[label] = (tracking_error(resp, after), float(np.sqrt(np.mean(ev ** 2))))
     return rows
 
 
 @pytest.mark.slow
 def test_latency_and_rate_degrade_the_hgo_loop():
+    """The doc's claims on a shorter run: latency costs accuracy, a 20 Hz hold breaks the
+    continuous HGO (not the odometry)."""
     rows = measure(t_final=6.0, after=3.0)
-    base = rows["1 kHz, no latency"]
-    assert rows["10 ms latency"][0] > base[0] and rows["20 Hz"][1] > base[1]
+    base = rows["HGO, pose at 1 kHz"]
+    assert rows["HGO, 10 ms latency"][0] > 1.3 * base[0]
+    assert rows["HGO, 20 Hz"][0] > 10 * base[0]
+    assert rows["odometry, 20 Hz, 10 ms latency, 4096 counts"][0] < 0.03
 
 
 if __name__ == "__main__":
