@@ -310,6 +310,9 @@ def _zoh_set(gains, degree, Ts):
 # ------------------------------------------------------------ the blocks
 
 def _kind(block) -> str:
+    if isinstance(block, ct.InputOutputSystem) and block.isdtime(strict=True):
+        raise ValueError(f"block {block.name!r} is discrete already (dt={block.dt!r}); "
+                         f"discretize its continuous form")
     kernels = getattr(block, "kernels", None)
     kind = _KINDS.get(getattr(kernels, "rhs", None))
     if kind is None:
