@@ -31,10 +31,11 @@ from .signals import MEAS_SIGNALS
 
 __all__ = ["sensor", "pose_sensor", "wheel_angles", "encoders", "SENSOR_INPUTS",
            "SENSOR_OUTPUTS", "POSE_SENSOR_OUTPUTS", "WHEEL_SPEEDS", "WHEEL_ANGLES",
-           "ENCODER_OUTPUTS", "SENSOR_PREFIX", "ENCODER_PREFIX", "NoiseSequence", "noise_table",
-           "dropout_table", "pose_passthrough", "pose_passthrough_tuple", "noisy_pose_tuple",
-           "pose_sensor_output_tuple", "pose_sensor_update", "wheel_angles_rhs_tuple",
-           "wheel_angles_output_tuple", "encoder_output_tuple", "encoder_update_tuple"]
+           "ENCODER_OUTPUTS", "SENSOR_PREFIX", "ENCODER_PREFIX", "DEFAULT_CELLS",
+           "NoiseSequence", "noise_table", "dropout_table", "pose_passthrough",
+           "pose_passthrough_tuple", "noisy_pose_tuple", "pose_sensor_output_tuple",
+           "pose_sensor_update", "wheel_angles_rhs_tuple", "wheel_angles_output_tuple",
+           "encoder_output_tuple", "encoder_update_tuple"]
 
 SENSOR_INPUTS = ("x", "y", "theta")
 SENSOR_OUTPUTS = MEAS_SIGNALS
@@ -48,6 +49,8 @@ ENCODER_PREFIX = "enc_"
 _STD_NAMES = tuple(SENSOR_PREFIX + n for n in ("std_x", "std_y", "std_theta"))
 #: Cells a table holds beyond t_final / Ts (a solver's last evaluation at t_final, round-off).
 _MARGIN = 16
+#: Cells of a table made without t_final: 262 144, beyond every scenario's horizon at 1 ms.
+DEFAULT_CELLS = 1 << 18
 
 
 @kernel
@@ -113,9 +116,9 @@ class NoiseSequence:
 
 
 def _cells_for(t_final: float | None, Ts: float, per: int = 1) -> int:
-    """Table length covering [0, t_final] in cells of ``per`` samples (None: one chunk)."""
+    """Table length covering [0, t_final] in cells of ``per`` samples (None: DEFAULT_CELLS)."""
     if t_final is None:
-        return NoiseSequence._CHUNK
+        return DEFAULT_CELLS
     return math.floor(t_final / (per * Ts) + 1e-9) + 1 + _MARGIN
 
 
@@ -123,8 +126,8 @@ def noise_table(Ts: float, seed: int, t_final: float | None = None) -> np.ndarra
     """The unit cells of :class:`NoiseSequence` (3 channels) as a kernel table.
 
     Returns ``[n, w0x, w0y, w0θ, w1x, …]``: the first n cells, n covering
-    ``t_final`` plus a margin (:data:`_MARGIN` cells), one chunk of 65 536
-    cells without ``t_final``.
+    ``t_final`` plus a margin (:data:`_MARGIN` cells), :data:`DEFAULT_CELLS`
+    without ``t_final``.
     """
     cells = NoiseSequence(np.ones(3), Ts, seed).unit_cells(_cells_for(t_final, Ts))
     return np.concatenate([[cells.shape[0]], cells.ravel()])
@@ -205,10 +208,10 @@ def sensor(noise_std: float | Sequence[float] = 0.0, seed: int = 0, Ts: float = 
     t_final : float, optional
         Horizon of the run [s]. The noise is a pre-drawn table (the cells of
         ``NoiseSequence(noise_std, Ts, seed)``, bit for bit) covering
-        ``t_final / Ts`` cells plus 16; without ``t_final`` it holds one
-        chunk, 65 536 cells (65.5 s at 1 ms). Past the table the measurement
-        is NaN, so a run beyond its horizon stops with a NaN error instead of
-        reusing noise.
+        ``t_final / Ts`` cells plus 16; without ``t_final`` it holds
+        :data:`DEFAULT_CELLS` = 262 144 cells (262 s at 1 ms, 6 MB). Past
+        the table the measurement is NaN, so a run beyond its horizon stops
+        with a NaN error instead of reusing noise.
     name : str
         Block name.
 
@@ -341,8 +344,8 @@ def pose_sensor(Ts: float, period: float | None = None, latency: float = 0.0,
     seed : int
         Seed of the noise and the dropouts.
     t_final : float, optional
-        Horizon [s]: the tables cover it (as :func:`sensor`; one chunk of
-        65 536 samples without it); measurements past them are NaN.
+        Horizon [s]: the tables cover it (as :func:`sensor`; 262 144
+        samples without it); measurements past them are NaN.
     pose0 : sequence of 3
         The output before the first delivery (at samples 0 … l − 1; use the
         initial pose estimate so an observer is not pulled to the origin).
