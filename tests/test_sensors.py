@@ -177,8 +177,10 @@ def test_pose_sensor_dropouts_hold_and_are_reproducible():
 
 
 def test_pose_sensor_bad_values():
-    with pytest.raises(ValueError, match="period 0.0015 s is not a whole number"):
+    with pytest.raises(ValueError, match="period 0.0015 s is not a whole number >= 1"):
         pose_sensor(TS, period=1.5e-3)
+    with pytest.raises(ValueError, match="period 1e-12 s"):
+        pose_sensor(TS, period=1e-12)
     with pytest.raises(ValueError, match="latency"):
         pose_sensor(TS, latency=2.5e-3)
     with pytest.raises(ValueError, match="latency"):

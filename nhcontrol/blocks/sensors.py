@@ -297,12 +297,20 @@ def pose_sensor_update(t, x, u, p):
     return nxt
 
 
-def _whole_samples(label: str, value: float, Ts: float) -> int:
+def _whole_samples(label: str, value: float, Ts: float, least: int) -> int:
     n = round(value / Ts)
-    if abs(n * Ts - value) > 1e-9 * max(value, Ts):
-        raise ValueError(f"pose sensor {label} {value!r} s is not a whole number of samples "
-                         f"of Ts = {Ts!r} s")
+    if n < least or abs(n * Ts - value) > 1e-9 * max(value, Ts):
+        raise ValueError(f"pose sensor {label} {value!r} s is not a whole number >= {least} "
+                         f"of samples of Ts = {Ts!r} s")
     return n
+
+
+def _timing(Ts, period, latency) -> tuple[float, int, int]:
+    """The sample time, and the period m and latency l in whole samples, checked."""
+    Ts = _check_time("pose sensor Ts", Ts)
+    period = Ts if period is None else _check_time("pose sensor period", period)
+    latency = _check_time("pose sensor latency", latency, allow_zero=True)
+    return Ts, _whole_samples("period", period, Ts, 1), _whole_samples("latency", latency, Ts, 0)
 
 
 def _validate_pose_sensor(p):
@@ -379,10 +387,7 @@ def pose_sensor(Ts: float, period: float | None = None, latency: float = 0.0,
     l = 0 the output reads the input (direct feedthrough); with l ≥ 1 it does
     not.
     """
-    Ts = _check_time("pose sensor Ts", Ts)
-    m = _whole_samples("period", _check_time("pose sensor period", Ts if period is None
-                                             else period), Ts)
-    lag = _whole_samples("latency", _check_time("pose sensor latency", latency, True), Ts)
+    Ts, m, lag = _timing(Ts, period, latency)
     std = _check_stds(noise_std, "pose sensor")
     if not 0 <= dropout < 1:
         raise ValueError(f"pose sensor dropout must be a probability in [0, 1), got {dropout!r}")
