@@ -16,6 +16,7 @@ from nhcontrol.analysis.tradeoff import (best_eps, chain_matrices, discretize,
 from nhcontrol.blocks.estimators.sta import STA_TRACKING, sta_smooth
 from nhcontrol.cli import main
 from nhcontrol.sampled import sampled
+from nhcontrol.systems.wmr import pose_coordinates
 
 H1, H2 = 6.0, 11.0  # the tracking HGO's channel 2 (h21, h22)
 
@@ -59,13 +60,19 @@ def test_steady_covariance_against_scipy_and_a_noise_run():
 
 
 def test_velocity_noise_reads_both_channels_through_eta():
-    # circle (η = 1): v̂ = ξ̂22 + η ξ̂12 with the channels' noises δθ and
-    # cos θ δx + sin θ δy + η δθ; a noise run of both chains at θ = 0.3
-    eps, sigma, Ts, eta, th = 0.01, 1e-3, 1e-3, 1.0, 0.3
+    # circle (η = 1): v̂ = ξ̂22 + η ξ̂12, the chains driven by δθ and δξ21, whose
+    # gradient in (x, y, θ) is read off the normal form's own pose_coordinates
+    eps, sigma, Ts, th = 0.01, 1e-3, 1e-3, 0.3
+    pose = np.array([np.sin(th), -np.cos(th), th])  # η = 1, ξ21 = 0
+    eta = pose_coordinates(*pose)[0]
+    h = 1e-6
+    grad = np.array([(pose_coordinates(*(pose + h * e))[1] - pose_coordinates(*(pose - h * e))[1])
+                     / (2 * h) for e in np.eye(3)])
+    assert eta == pytest.approx(1.0) and grad == pytest.approx([np.cos(th), np.sin(th), -eta])
     rng = np.random.default_rng(2)
-    dx, dy, dth = sigma * rng.standard_normal((3, 200_000))
+    d = sigma * rng.standard_normal((3, 200_000))
     v = 0.0
-    for k, noise in enumerate((dth, np.cos(th) * dx + np.sin(th) * dy + eta * dth)):
+    for k, noise in enumerate((d[2], grad @ d)):
         A, b = chain_matrices(observer_chains("circle", "hgo", eps)[k])
         phi, gam = discretize(A, b, Ts)
         num, den = ss2tf(phi, gam, np.array([[0.0, 1.0]]), 0)

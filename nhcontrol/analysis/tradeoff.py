@@ -143,7 +143,8 @@ def velocity_noise_std(reference: str, estimator: str, eps: float, sigma: float,
 
     The sensor adds σ w[k] to x, y and θ (independent, held over Ts). The
     channels read y1 = θ and y2 = ξ21 = x cos θ + y sin θ, so their noises
-    are δθ and cos θ δx + sin θ δy + η δθ: covariance σ² [[1, η], [η, 1 + η²]].
+    are δθ and cos θ δx + sin θ δy − η δθ (∂ξ21/∂θ = −η): covariance
+    σ² [[1, −η], [−η, 1 + η²]].
     The two chains (:func:`observer_chains`) are stacked, discretized
     (:func:`discretize`) and the steady covariance P = Φ P Φᵀ + Γ W Γᵀ is
     solved; v̂ = ξ̂22 + η ξ̂12. ``inf`` when the sampled observer is unstable.
@@ -171,7 +172,7 @@ def velocity_noise_std(reference: str, estimator: str, eps: float, sigma: float,
     phi, gam = discretize(A, B, Ts, method)
     if np.max(np.abs(np.linalg.eigvals(phi))) >= 1.0:
         return math.inf
-    W = sigma**2 * np.array([[1.0, eta], [eta, 1.0 + eta**2]])
+    W = sigma**2 * np.array([[1.0, -eta], [-eta, 1.0 + eta**2]])
     P = steady_covariance(phi, gam @ W @ gam.T)
     c = np.zeros(2 * n1)
     c[1], c[n1 + 1] = eta, 1.0  # v̂ = ξ̂22 + η ξ̂12
@@ -296,7 +297,7 @@ def run_point(reference: str, estimator: str, eps: float, noise: float, seed: in
         resp = simulate(reference, **settings)
     except (SimulationError, ValueError) as exc:  # ValueError: a kernel refusing a blown-up state
         return {**row, "steady_error": None, "v_error_rms": None, "final_error": None,
-                "diverged": True, "message": str(exc)}
+                "diverged": True, "message": str(exc), "method": None}
     start = t_final * (1.0 - window)
     m = metrics(resp, transient=start)
     sig = dict(zip(resp.output_labels, resp.outputs))
@@ -304,7 +305,8 @@ def run_point(reference: str, estimator: str, eps: float, noise: float, seed: in
     v_err = sig["v"][after] - sig["v_hat"][after]
     return {**row, "steady_error": m["rms_position_error"],
             "v_error_rms": float(np.sqrt(np.mean(v_err**2))),
-            "final_error": m["final_position_error"], "diverged": False, "message": None}
+            "final_error": m["final_position_error"], "diverged": False, "message": None,
+            "method": resp.params["method"]}
 
 
 def _run_task(task: tuple) -> dict:
