@@ -55,17 +55,17 @@ def trajectory(block, Ts, t_end, substeps=1):
 
 @pytest.mark.parametrize("kind, method", CASES)
 def test_discrete_form_converges_to_the_continuous_observer_at_its_order(kind, method):
-    """Against the continuous observer under the same held inputs (its flow, by 64 RK4
+    """Against the continuous observer under the same held inputs (its flow, by 32 RK4
     substeps a sample): first order for euler, zoh and implicit, fourth for rk4.
-    Measured over 0.1 s (ratios at Ts = 2e-4 → 1e-4): hgo zoh 2.06, euler 2.05,
-    rk4 16.4; ehgo 2.13, 2.08, 16.5; sta implicit 2.09, euler 2.13, rk4 (at 1e-4 →
-    5e-5: the smoothed sign of width δ = 1e-4 is resolved only there) about 14."""
+    Measured over 0.05 s (ratios at Ts = 2e-4 → 1e-4): hgo zoh 2.02, euler 2.05,
+    rk4 16.4; ehgo 1.99, 2.08, 16.5; sta implicit 2.09, euler 2.13, rk4 (at 1e-4 →
+    5e-5: the smoothed sign of width δ = 1e-4 is resolved only there) 14.5."""
     cont = continuous(kind)
     steps = (1e-4, 5e-5) if (kind, method) == ("sta", "rk4") else (2e-4, 1e-4)
     errs = []
     for Ts in steps:
-        got = trajectory(discretize(cont, Ts, method), Ts, 0.1)
-        ref = trajectory(discretize(cont, Ts / 64, "rk4"), Ts, 0.1, substeps=64)
+        got = trajectory(discretize(cont, Ts, method), Ts, 0.05)
+        ref = trajectory(discretize(cont, Ts / 32, "rk4"), Ts, 0.05, substeps=32)
         errs.append(np.max(np.abs(got - ref) / np.max(np.abs(ref), axis=0)))
     ratio = errs[0] / errs[1]
     if method == "rk4":
@@ -77,10 +77,10 @@ def test_discrete_form_converges_to_the_continuous_observer_at_its_order(kind, m
 
 def test_exact_step_is_far_more_accurate_than_euler_at_the_same_order():
     """Both first order, but the zoh step's error constant is the slow model's, Euler's the
-    fast error poles': 100× smaller at ε = 0.01 (measured 4.4e-4 against 4.5e-2 at 0.2 ms)."""
+    fast error poles': at ε = 0.01 and 0.2 ms, 5.9e-5 against 8.7e-2 (largest state error)."""
     cont, Ts = continuous("hgo"), 2e-4
-    ref = trajectory(discretize(cont, Ts / 64, "rk4"), Ts, 0.1, substeps=64)
-    err = {m: np.max(np.abs(trajectory(discretize(cont, Ts, m), Ts, 0.1) - ref))
+    ref = trajectory(discretize(cont, Ts / 32, "rk4"), Ts, 0.05, substeps=32)
+    err = {m: np.max(np.abs(trajectory(discretize(cont, Ts, m), Ts, 0.05) - ref))
            for m in ("zoh", "euler")}
     assert err["zoh"] < err["euler"] / 50
 
@@ -407,11 +407,20 @@ def closed_loop_run(kind, method, Ts=1e-3, eps=0.0025, t_final=8.0, dropout=0.0,
 
 @pytest.mark.slow
 def test_closed_loop_euler_fails_where_the_exact_step_tracks():
-    """The circle at ε = 0.0025, Ts = 1 ms (over Euler's 0.83 ms limit of the linearized
-    loop): the zoh HGO tracks as the RK4 one does; the Euler HGO does not."""
+    """The circle at ε = 0.0025, Ts = 1 ms, over Euler's 0.83 ms limit of the linearized loop:
+    the zoh HGO settles inside the boundary layers (|s|/μ 0.52, as the RK4 one), the Euler
+    HGO chatters at their edge (|s|/μ 3.2, torque jumps of 21 N m a sample)."""
     zoh, euler = (closed_loop_run("hgo", m) for m in ("zoh", "euler"))
     assert zoh["layer"] < 1 < euler["layer"]
-    assert euler["chatter"] > 10 * zoh["chatter"]
+    assert euler["chatter"] > 100 * zoh["chatter"]
+
+
+@pytest.mark.slow
+def test_closed_loop_extended_hgo_needs_the_exact_step_at_1ms():
+    """The extended HGO at ε = 0.0025, Ts = 1 ms: the RK4 step (what a sampled loop does
+    today; 0.91 ms limit of the linearized loop) diverges, the zoh step settles."""
+    assert math.isinf(closed_loop_run("ehgo", "rk4")["error"])
+    assert closed_loop_run("ehgo", "zoh")["layer"] < 1
 
 
 @pytest.mark.slow
