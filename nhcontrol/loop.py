@@ -23,6 +23,7 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
                 controller: ct.NonlinearIOSystem, estimator: ct.NonlinearIOSystem,
                 disturbance: ct.NonlinearIOSystem, sensor: ct.NonlinearIOSystem | None = None,
                 actuator: ct.NonlinearIOSystem | None = None,
+                delay: ct.NonlinearIOSystem | None = None,
                 name: str = "closed_loop") -> ct.InterconnectedSystem:
     """Connect plant, reference, disturbance, (sensor,) estimator and controller.
 
@@ -37,6 +38,10 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
     actuator : NonlinearIOSystem, optional
         Maps the command ``tau_r, tau_l`` (and ``omega_r, omega_l``) to the
         applied ``tau_act_r, tau_act_l``, which the plant then reads.
+    delay : NonlinearIOSystem, optional
+        The digital controller's computation delay: maps the controller's
+        ``tau_comp_r, tau_comp_l`` to ``tau_r, tau_l``
+        (:func:`nhcontrol.blocks.delay.computation_delay`).
 
     Returns
     -------
@@ -44,8 +49,8 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
         No external inputs; outputs: the names of :data:`LOOP_OUTPUTS` that
         some block provides.
     """
-    blocks = [b for b in (plant, disturbance, reference, sensor, estimator, controller, actuator)
-              if b is not None]
+    blocks = [b for b in (plant, disturbance, reference, sensor, estimator, controller, delay,
+                          actuator) if b is not None]
     provided = {s for b in blocks for s in b.output_labels}
     missing = sorted({s for b in blocks for s in b.input_labels} - provided)
     if missing:

@@ -55,7 +55,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .fast import FastLoop, fast_loop, integrate, signals
+from .fast import FastLoop, fast_loop, integrate, signals, step_samples
 from .metrics import metrics
 from .response import versions
 from .exceptions import KernelError, SimulationError
@@ -129,11 +129,26 @@ def _wrap(a):
 def _run_compiled(task, plant, params):
     """One draw on the fast path: outputs (with v, ω), their labels, outcome."""
     fl = task.base.with_params(params)
-    states, status, t_stop, counts = integrate(fl, task.timepts, *task.tolerances)
-    sig = signals(fl, task.timepts, states)
+    if "dt" in fl.settings:
+        sig, status, t_stop, nfev = _run_sampled_draw(fl, task)
+    else:
+        states, status, t_stop, counts = integrate(fl, task.timepts, *task.tolerances)
+        sig, nfev = signals(fl, task.timepts, states), counts[0]
     idx = {name: k for k, name in enumerate(fl.output_labels)}
     v, w = wheel_to_body(sig[idx["omega_r"]], sig[idx["omega_l"]], plant)
-    return np.vstack([sig, v, w]), [*fl.output_labels, "v", "omega"], status, t_stop, counts[0]
+    return np.vstack([sig, v, w]), [*fl.output_labels, "v", "omega"], status, t_stop, nfev
+
+
+def _run_sampled_draw(fl, task):
+    """A sampled-data draw: its outputs on the metric times, status as :func:`integrate`'s."""
+    Ts, bound = fl.settings["dt"], task.tolerances[3]
+    steps = np.arange(0.0, task.timepts[-1] + 0.5 * Ts, Ts)
+    states, out, bad, _ = step_samples(fl, steps, bound, progress=False)
+    keep = np.searchsorted(steps, task.timepts - 0.5 * Ts)
+    if bad < 0:
+        return out[:, keep], 0, float(steps[-1]), 4 * steps.size
+    status = 2 if np.all(np.isfinite(states[bad])) else 3  # beyond the box, or NaN
+    return out[:, keep], status, float(steps[bad]), 4 * bad
 
 
 def _run_python_control(task, plant, params):
@@ -285,7 +300,9 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
                dt: float = 0.01, trace_dt: float = 0.1, rtol: float = 1e-6,
                atol: float = 1e-8, max_step: float = 0.01, bound: float = 1e3,
                system: str = "wmr", traces: bool = False, actuator: str | None = None,
-               actuator_params: dict | None = None, robot: str | None = None) -> MonteCarloResult:
+               actuator_params: dict | None = None, robot: str | None = None,
+               sample_time: float | None = None, delay: float | None = None,
+               noise: float = 0.0) -> MonteCarloResult:
     """Monte Carlo robustness study of the closed loop on the fast path.
 
     Parameters
@@ -334,6 +351,11 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         The actuator between the torque command and the wheels, and a real
         robot's preset (:func:`nhcontrol.spec.resolve`); the draws scale the
         robot's parameters.
+    sample_time, delay, noise
+        The digital controller (:func:`nhcontrol.simulate.simulate`): each
+        draw then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
+        Every draw sees the same noise sequence (seed 0), so the draws
+        differ by their parameters and phase alone.
 
     Returns
     -------
@@ -343,8 +365,8 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
     ------
     ValueError
         For n <= 0, uncertainty outside [0, 1), an unknown reference,
-        estimator or controller, a bad seed or chunk size, a sampled-data
-        estimator, an output folder that cannot take the files.
+        estimator or controller, a bad seed or chunk size, an output folder
+        that cannot take the files.
     KernelError
         If a block of the loop has no compiled kernel (the error names it).
     """
@@ -353,7 +375,8 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         result = _study(n, uncertainty, reference, estimator, seed, executor, chunk_size,
                         controller, t_final, disturbance, workers, progress, dt, trace_dt,
                         (rtol, atol, max_step, bound), system,
-                        dict(actuator=actuator, actuator_params=actuator_params, robot=robot))
+                        dict(actuator=actuator, actuator_params=actuator_params, robot=robot,
+                             sample_time=sample_time, delay=delay, noise=noise))
         if rs is not None:
             result.write_into(rs, traces)
     return result
@@ -365,9 +388,6 @@ def _study(n, uncertainty, reference, estimator, seed, executor, chunk_size, con
     # the nominal loop, resolved once; each draw then sets the true parameters and the phase
     spec = resolve(reference, controller, estimator, uncertainty=0.0, disturbance=disturbance,
                    t_final=t_final, system=system, **extras)
-    if spec.sampled:
-        raise ValueError(f"the Monte Carlo runs continuous-time loops on the fast path; the "
-                         f"{spec.estimator.name!r} estimator runs sampled")
     t_final = spec.t_final
     setup = build(spec)
     try:
@@ -488,7 +508,9 @@ def _retry(task: ChunkTask, executor):
 def _warm(task: ChunkTask) -> None:
     """Compile (or load from the cache) once here, not in every worker thread at once."""
     fl = task.base
-    if isinstance(fl, FastLoop):
+    if isinstance(fl, FastLoop) and "dt" in fl.settings:
+        step_samples(fl, np.array([0.0, fl.settings["dt"]]), progress=False)
+    elif isinstance(fl, FastLoop):
         states, *_ = integrate(fl, task.timepts[:2], *task.tolerances)
         signals(fl, task.timepts[:2], states)
 

@@ -82,6 +82,10 @@ def sampled(sys, dt: float, substeps: int = 1, name: str | None = None) -> ct.No
         states=sys.state_labels if sys.nstates else None)
     if hasattr(sys, "initial_state"):
         out.initial_state = sys.initial_state
+    if getattr(sys, "kernels", None) is not None:  # the fast path steps the same kernels
+        out.kernels, out.substeps = sys.kernels, substeps
+        out.kernel_params = getattr(sys, "kernel_params", None)
+        out.has_table = getattr(sys, "has_table", False)
     return out
 
 

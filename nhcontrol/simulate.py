@@ -23,11 +23,12 @@ import control as ct
 import numpy as np
 
 from .blocks.actuators import APPLIED_TORQUE
+from .blocks.delay import COMPUTED_TORQUE, computation_delay
 from .blocks.disturbance import disturbance_source
 from .blocks.references import reference_generator
 from .blocks.sensors import sensor
 from .exceptions import KernelError, SimulationError
-from .fast import RunWatch, check_overrides, run_fast
+from .fast import RunWatch, check_overrides, run_fast, run_fast_sampled
 from .loop import closed_loop
 from .registry import CONTROLLERS, ESTIMATORS
 from .sampled import sampled
@@ -77,6 +78,10 @@ def blocks_of(spec: LoopSpec) -> dict:
     if spec.estimator.measures:
         blocks["sensor"] = sensor(noise_std=spec.noise, seed=spec.seed,
                                   Ts=spec.sample_time or DEFAULT_SAMPLE_TIME)
+    if spec.delay:  # the torques computed at t_k reach the wheels (and observers) later
+        blocks["delay"] = computation_delay(spec.delay, spec.sample_time)
+        ctrl = blocks["controller"]
+        ctrl.update_names(outputs=[COMPUTED_TORQUE.get(n, n) for n in ctrl.output_labels])
     if spec.actuator is not None:  # the plant reads the applied torques, not the command
         blocks["actuator"] = spec.actuator.build(**spec.actuator_params)
         plant = blocks["plant"]
@@ -124,7 +129,7 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
              disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
              gains=None, nominal=None, tau_max=None, eps=None, sample_time=None, dt=0.01,
              method="auto", rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3, system="wmr",
-             params=None, actuator=None, actuator_params=None, robot=None):
+             params=None, actuator=None, actuator_params=None, robot=None, delay=None):
     """Simulate a closed loop of registered blocks.
 
     Parameters
@@ -193,6 +198,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     actuator, actuator_params, robot
         The actuator between the torque command and the wheels, and a robot
         preset: see :func:`nhcontrol.spec.resolve`.
+    delay : float, optional
+        Computation delay of the sampled controller [s], a whole number of
+        samples of ``sample_time`` (see :func:`nhcontrol.spec.resolve`).
 
     Returns
     -------
@@ -213,7 +221,8 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     """
     spec = resolve(reference, controller, estimator, uncertainty, disturbance, noise, t_final,
                    x0, xhat0, seed, gains, nominal, tau_max, eps, sample_time, system,
-                   actuator=actuator, actuator_params=actuator_params, robot=robot)
+                   actuator=actuator, actuator_params=actuator_params, robot=robot,
+                   delay=delay)
     dt = _positive("dt", dt)
     setup = build(spec)
     check_memory(setup, spec.t_final, min(dt, spec.sample_time or dt))
@@ -279,17 +288,18 @@ def run_loop(setup: LoopSetup, timepts, method="auto", rtol=1e-6, atol=1e-8, max
     rtol, atol, bound = (_positive(n, v) for n, v in (("rtol", rtol), ("atol", atol),
                                                        ("bound", bound)))
     max_step = _positive("max_step", max_step, allow_inf=True)
-    if method in ("auto", "fast") and not setup.loop.isdtime(strict=True):
+    sampled = setup.loop.isdtime(strict=True)
+    if method in ("auto", "fast"):
         try:
+            if sampled:
+                return run_fast_sampled(setup, timepts, bound=bound, params=params,
+                                        max_wall=max_wall)
             return run_fast(setup, timepts, rtol=rtol, atol=atol, max_step=max_step,
                             bound=bound, params=params, max_wall=max_wall)
         except KernelError:
             if method == "fast":
                 raise
-    elif method == "fast":
-        raise KernelError("the fast path runs continuous-time loops; this one is sampled "
-                          "(sample_time, the EKF or measurement noise): use method='auto'")
-    if setup.loop.isdtime(strict=True):
+    if sampled:
         return _run_sampled(setup, timepts, bound, params, max_wall)
     method = "LSODA" if method == "auto" else method
     last = {"t": 0.0, "x": setup.x0}

@@ -68,6 +68,9 @@ class LoopSpec:
         The actuator's settings, defaults filled in (empty for the ideal one).
     robot : str or None
         The robot preset the settings came from (:mod:`nhcontrol.robots`).
+    delay : int
+        Computation delay of the digital controller in samples of
+        ``sample_time`` (0: none; :func:`nhcontrol.blocks.delay.computation_delay`).
     """
 
     system: Any
@@ -91,6 +94,7 @@ class LoopSpec:
     actuator: Any = None
     actuator_params: dict = field(default_factory=dict)
     robot: str | None = None
+    delay: int = 0
 
     @property
     def posture(self) -> bool:
@@ -128,7 +132,8 @@ class LoopSpec:
                     xhat0=None if self.xhat0 is None else list(self.xhat0),
                     t_final=self.t_final,
                     actuator="ideal" if self.actuator is None else self.actuator.name,
-                    actuator_params=dict(self.actuator_params), robot=self.robot)
+                    actuator_params=dict(self.actuator_params), robot=self.robot,
+                    delay=self.delay * self.sample_time if self.delay else 0.0)
 
     def replace(self, **changes) -> "LoopSpec":
         """A copy with some fields changed (not re-checked: use :func:`resolve` for user input)."""
@@ -176,7 +181,8 @@ def _not_applicable(estimator, **given):
 def resolve(reference="circle", controller="bsmc", estimator="state", uncertainty=0.2,
             disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
             gains=None, nominal=None, tau_max=None, eps=None, sample_time=None,
-            system="wmr", actuator=None, actuator_params=None, robot=None) -> LoopSpec:
+            system="wmr", actuator=None, actuator_params=None, robot=None,
+            delay=None) -> LoopSpec:
     """Resolve and check a loop's settings; arguments as :func:`nhcontrol.simulate`.
 
     Parameters
@@ -195,6 +201,10 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         ``"posture"``) its own reference and start replace the defaults;
         every argument given here overrides them (one equal to its default
         here counts as not given, except ``actuator``).
+    delay : float, optional
+        Computation delay of the digital controller [s]: its torques reach
+        the wheels this much later. A whole number of samples of
+        ``sample_time``, which it needs.
 
     Returns
     -------
@@ -274,6 +284,9 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         # the EKF is discrete time; noise is a sampled signal (constant over
         # cells), which a continuous solver would have to step through anyway
         sample_time = DEFAULT_SAMPLE_TIME if sample_time is None else sample_time
+    samples = _delay_samples(delay, sample_time)
+    if sample_time is not None:
+        _whole_samples("t_final", t_final, sample_time)
     amplitude = 5.0 if disturbance is True else 0.0 if disturbance is False else _number(
         "disturbance", disturbance, lambda v: math.isfinite(v) and v >= 0,
         "True, False or an amplitude >= 0 [N m]")
@@ -285,7 +298,30 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
                     nominal=nominal, uncertainty=unc, disturbance=amplitude, noise=noise,
                     seed=int(seed), sample_time=sample_time, x0=pose0, xhat0=hat0,
                     t_final=t_final, actuator=None if act.build is None else act,
-                    actuator_params=act_params)
+                    actuator_params=act_params, delay=samples)
+
+
+def _whole_samples(name, value, sample_time) -> int:
+    """``value`` [s] in samples of ``sample_time``; a one-line error if not a whole number."""
+    n = value / sample_time
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise ValueError(f"{name} = {value:g} s is not a whole number of samples of "
+                         f"sample_time = {sample_time:g} s ({n:.6g} samples)")
+    return int(round(n))
+
+
+def _delay_samples(delay, sample_time) -> int:
+    """The computation delay in samples (0 for none)."""
+    if delay is None:
+        return 0
+    delay = _number("delay", delay, lambda v: math.isfinite(v) and v >= 0,
+                    "a finite time >= 0 [s]")
+    if delay == 0:
+        return 0
+    if sample_time is None:
+        raise ValueError("a computation delay needs a sampled-data loop: give sample_time "
+                         "(the delay is a whole number of its samples)")
+    return _whole_samples("delay", delay, sample_time)
 
 
 #: resolve's defaults, which a robot preset replaces (its reference is the preset's to resolve).

@@ -92,12 +92,10 @@ def test_divergence_is_reported():
         run_loop(setup, np.arange(0.0, 2.0, 0.01), method="fast")
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(estimator="hgo", noise=0.01), "discrete time"),
-    (dict(estimator="ekf"), "discrete time")])  # both run sampled
-def test_what_the_fast_path_does_not_run_is_a_clear_error(kwargs, match):
-    with pytest.raises(KernelError, match=match):
-        fast.fast_loop(build("circle", **kwargs))
+def test_what_the_fast_path_does_not_run_is_a_clear_error():
+    """The EKF (filterpy) has no kernels: named; auto runs it on python-control."""
+    with pytest.raises(KernelError, match="'estimator' has no compiled kernel"):
+        fast.fast_loop(build("circle", estimator="ekf"))
 
 
 def test_a_block_without_a_kernel_is_named_and_auto_falls_back():

@@ -237,6 +237,7 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
     sys = ct.nlsys(updfcn, outfcn, name=name, inputs=list(inputs) or 0, outputs=list(outputs),
                    params=dict(params), **shape)
     sys.kernels = kernels
+    sys.has_table = bool(extra.size)  # the fast path places such a vector last
     sys.kernel_params = pvec  # the fast path reads overrides through the same checks
     return sys
 

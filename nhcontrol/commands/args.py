@@ -121,15 +121,35 @@ def add_out_option(p: argparse.ArgumentParser, default: str) -> None:
 
 
 def loop_extras(args: argparse.Namespace) -> dict:
-    """The actuator and robot options as keyword arguments of :func:`nhcontrol.resolve`."""
+    """The actuator, robot and digital-controller options as keyword arguments of
+    :func:`nhcontrol.resolve`."""
     return dict(actuator=args.actuator, actuator_params=dict(args.actuator_params) or None,
-                robot=args.robot)
+                robot=args.robot, sample_time=args.sample_time, delay=args.delay)
 
 
 def given_options(args: argparse.Namespace) -> set[str]:
     """The options given on the command line with a value other than their default."""
     defaults = getattr(args, "option_defaults", {})
     return {k for k, v in vars(args).items() if k in defaults and v != defaults[k]}
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0 (a delay, a latency)."""
+    v = finite_float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def add_digital_options(p: argparse.ArgumentParser) -> None:
+    """The digital controller: its sample time and computation delay."""
+    p.add_argument("--sample-time", type=positive_float, default=None, metavar="S",
+                   help="run the loop sampled: controller and estimator every S seconds, "
+                        "torques held (zero-order hold) [s] (default: continuous time; with "
+                        "--noise or the EKF 0.001)")
+    p.add_argument("--delay", type=nonnegative_float, default=None, metavar="S",
+                   help="computation delay of the sampled controller [s]: its torques reach "
+                        "the wheels S later; whole samples of --sample-time (default 0)")
 
 
 def add_loop_options(p: argparse.ArgumentParser, estimator: str = "state",
@@ -166,3 +186,4 @@ def add_loop_options(p: argparse.ArgumentParser, estimator: str = "state",
                    help="a real robot's preset: its parameters, motors, gains, torque bound "
                         "and its own circle and posture start (docs/robots.md); add "
                         "--noise and --sample-time for its sensor and controller rate")
+    add_digital_options(p)

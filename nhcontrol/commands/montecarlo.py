@@ -6,7 +6,7 @@ import argparse
 
 from ..montecarlo import montecarlo
 from ..registry import ESTIMATORS
-from .args import add_loop_options, add_out_option, loop_extras, positive_int
+from .args import add_loop_options, add_out_option, finite_float, loop_extras, positive_int
 
 #: Seconds to wait for a dask scheduler before the one-line error.
 SCHEDULER_TIMEOUT = 10
@@ -27,6 +27,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="number of draws (default 100)")
     add_loop_options(p, estimator="hgo",
                      estimators=[n for n, e in ESTIMATORS.items() if not e.discrete])
+    p.add_argument("--noise", type=finite_float, default=0.0, metavar="STD",
+                   help="white pose-measurement noise, std [m and rad]; the loop runs sampled "
+                        "(default 1 ms) and every draw sees the same noise sequence")
     p.add_argument("--seed", type=int, default=0, help="root seed of the draws (default 0)")
     p.add_argument("--chunk-size", type=positive_int, default=None, metavar="K",
                    help="draws per task (default: about four tasks per worker, at most 50)")
@@ -56,7 +59,8 @@ def run(args) -> int:
                          chunk_size=args.chunk_size, t_final=args.t_final,
                          controller=args.controller, disturbance=args.disturbance,
                          system=args.system, workers=args.workers, progress=args.progress,
-                         out=args.out, traces=args.traces, **loop_extras(args))
+                         out=args.out, traces=args.traces, noise=args.noise,
+                         **loop_extras(args))
     finally:
         if client is not None:
             client.close()

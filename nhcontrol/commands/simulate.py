@@ -47,10 +47,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "else python-control's LSODA; fast: insist on the compiled loop; "
                         "or a solve_ivp method for python-control (not with --noise: the "
                         "loop runs sampled)")
-    p.add_argument("--sample-time", type=positive_float, default=None, metavar="S",
-                   help="run the loop sampled: controller and estimator every S seconds, "
-                        "torques held (zero-order hold) [s] (default: continuous time; with "
-                        "--noise or the EKF 0.001)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the measurement noise (with --noise; default 0)")
     p.add_argument("--animate", action="store_true",
@@ -75,8 +71,7 @@ def _options(args) -> dict:
                  estimator=args.estimator, uncertainty=args.uncertainty,
                  disturbance=args.disturbance, noise=args.noise, t_final=args.t_final,
                  x0=args.x0, xhat0=args.xhat0, seed=args.seed or 0, tau_max=args.tau_max,
-                 eps=args.eps, method=args.method, sample_time=args.sample_time,
-                 **loop_extras(args))
+                 eps=args.eps, method=args.method, **loop_extras(args))
     defaults = {n: p.default for n, p in inspect.signature(simulate).parameters.items()
                 if n not in ("gains", "nominal", "params")}
     return defaults | given

@@ -27,14 +27,15 @@ import control as ct
 import numpy as np
 
 from ..blocks.compiled import kernel_vector
-from ..exceptions import ParameterError, SimulationError
+from ..exceptions import KernelError, ParameterError, SimulationError
 from ..metrics import metrics
 from ..systems.wmr import PARAMETER_NAMES, wheel_to_body
 from ..response import closed_loop_response, describe_state
 from .bdf import STATUS, integrator
-from .compile import LoopModule, compile_loop
+from .compile import LoopModule, compile_loop, pack_parameters, substeps_of
 
 __all__ = ["FastLoop", "fast_loop", "integrate", "signals", "run_fast", "run_metrics",
+           "step_samples", "run_fast_sampled",
            "check_overrides", "check_status", "work_budget",
            "STATUS"]
 
@@ -77,8 +78,7 @@ class FastLoop:
         an array atomically: threads sharing one fight over its counter on
         every right-hand side (measured: 2 threads slower than 1).
         """
-        return np.concatenate([*(np.asarray(a, float) for a in self.param_values),
-                               np.zeros(self.module.module.N_WORK)])
+        return pack_parameters(self.module.module, self.param_values)
 
     def with_params(self, overrides: dict) -> "FastLoop":
         """The same loop with some params (by their names in the loop's params) changed."""
@@ -131,6 +131,8 @@ def fast_loop(setup, params: dict | None = None) -> FastLoop:
     values = tuple(np.asarray(kernel_vector(sys, merged), dtype=float)
                    for sys in loop.syslist)
     settings = setup.spec.settings() if hasattr(setup, "spec") else {}
+    if loop.isdtime(strict=True):
+        settings = {**settings, "dt": float(loop.dt), "substeps": substeps_of(loop)}
     return FastLoop(module, names, values, np.asarray(setup.x0, float),
                     tuple(loop.state_labels), tuple(loop.output_labels), settings)
 
@@ -315,3 +317,73 @@ def run_fast(setup, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3, par
                                state_labels=list(fl.state_labels), return_x=True)
     return closed_loop_response(resp, setup, dict(method="fast",
                                                   fast_counts=[int(c) for c in counts]))
+
+
+#: Samples per call of the compiled stepper (a few milliseconds): Ctrl-C, the
+#: wall budget and the progress bar are looked at between two calls.
+CHUNK_SAMPLES = 2048
+
+
+def step_samples(fl: FastLoop, times, bound=1e3, max_wall=None, progress=None):
+    """Step a sampled-data :class:`FastLoop` through the sample instants ``times``.
+
+    Each sample is the one of :func:`nhcontrol.sampled.sampled`: the inputs
+    evaluated at the instant and held, RK4 substeps for the continuous blocks,
+    the update of the discrete ones.
+
+    Returns
+    -------
+    states : array (len(times), n)
+        Rows after a bad sample are NaN.
+    outputs : array (outputs, len(times))
+    bad : int
+        The first sample whose state is not finite or beyond ``bound`` (-1: none).
+    spent : bool
+        The wall budget ran out (the rows not reached are NaN).
+    """
+    times = np.ascontiguousarray(times, dtype=float)
+    m, n = fl.module.module, fl.x0.size
+    if not getattr(m, "SAMPLED", False):
+        raise KernelError("step_samples takes a sampled-data loop (the loop is continuous)")
+    states = np.full((times.size, n), np.nan)
+    out = np.full((len(fl.output_labels), times.size), np.nan)
+    y, prm = fl.x0.copy(), fl.prm
+    h, sub = fl.settings["dt"], fl.settings["substeps"]
+    watch = RunWatch(times[0], times[-1], max_wall, progress)
+    try:
+        for k0 in range(0, times.size, CHUNK_SAMPLES):
+            k1 = min(k0 + CHUNK_SAMPLES, times.size)
+            bad = m.run_samples(times, k0, k1, y, prm, h, sub, states, out, float(bound))
+            if bad >= 0:  # its row is the bad state (rows after it stay NaN)
+                return states, out, int(bad), False
+            if watch(times[k1 - 1]) and k1 < times.size:
+                return states, out, -1, True
+    finally:
+        watch.close()
+    return states, out, -1, False
+
+
+def run_fast_sampled(setup, timepts, bound=1e3, params=None, max_wall=None):
+    """The sampled-data run of :func:`nhcontrol.simulate.run_loop`, compiled.
+
+    Same samples, same response and same errors as python-control's
+    stepping of the same loop (``tests/test_fast_sampled.py``);
+    ``resp.params["method"]`` is ``"sampled-fast"``.
+    """
+    fl = fast_loop(setup, params)
+    Ts = fl.settings["dt"]
+    steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
+    states, out, bad, spent = step_samples(fl, steps, bound, max_wall)
+    if spent:
+        k = int(np.argmax(np.isnan(states[:, 0])))
+        raise SimulationError(f"wall-time budget of {max_wall:g} s spent at t = "
+                              f"{steps[k]:.4g} s (sampled-data run)")
+    if bad >= 0:
+        raise SimulationError(f"run diverged at t = {steps[bad]:.4g} s (NaN or position beyond "
+                              f"{bound:g} m); state "
+                              f"{describe_state(fl.state_labels, states[max(bad - 1, 0)])}")
+    keep = np.searchsorted(steps, np.asarray(timepts, float) - 0.5 * Ts)
+    resp = ct.TimeResponseData(steps[keep], out[:, keep], states[keep].T, None, issiso=False,
+                               output_labels=list(fl.output_labels),
+                               state_labels=list(fl.state_labels), return_x=True)
+    return closed_loop_response(resp, setup, dict(method="sampled-fast"))
