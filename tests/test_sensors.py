@@ -14,7 +14,7 @@ import pytest
 from nhcontrol.blocks.estimators import odometry_estimator
 from nhcontrol.blocks.sensors import (ENCODER_OUTPUTS, NoiseSequence, dropout_table, encoders,
                                       pose_sensor, sensor, wheel_angles)
-from nhcontrol.exceptions import ParameterError
+from nhcontrol.exceptions import ParameterError, SimulationError
 from nhcontrol.loop import LOOP_OUTPUTS
 from nhcontrol.sampled import sampled
 from nhcontrol.simulate import LoopSetup, blocks_of, run_loop
@@ -24,15 +24,18 @@ TS = 1e-3
 
 
 def sensor_loop(reference="circle", estimator="hgo", pose=None, counts=None, Ts=TS,
-                sensor_block=None, **kw):
+                sensor_block=None, discrete=None, **kw):
     """A sampled loop of the registered blocks with the issue's sensors wired by hand.
 
     ``pose``: settings of :func:`pose_sensor` (period, latency, dropout) that
     replace the plain sensor; ``counts``: add wheel encoders; ``sensor_block``:
-    this block as the sensor.
+    this block as the sensor; ``discrete``: the estimator's discrete form,
+    stepped by this method.
     """
     spec = resolve(reference, estimator=estimator, sample_time=Ts, **kw)
     blocks = blocks_of(spec)
+    if discrete is not None:
+        blocks["estimator"] = spec.estimator.discrete_form(spec, Ts, discrete)
     if sensor_block is not None:
         blocks["sensor"] = sensor_block
     if pose is not None:
@@ -292,24 +295,36 @@ def test_odometry_closes_the_loop_on_a_slow_late_pose_sensor():
 
 # ---------------------------------------------------------------- the doc's measurement
 
-#: label: estimator, pose-sensor settings, encoder counts
-CASES = {"HGO, pose at 1 kHz": ("hgo", {}, None),
-         "HGO, 10 ms latency": ("hgo", dict(latency=0.01), None),
-         "HGO, 20 ms latency": ("hgo", dict(latency=0.02), None),
-         "HGO, 1 kHz, 10 % dropouts": ("hgo", dict(dropout=0.1), None),
-         "HGO, 100 Hz": ("hgo", dict(period=0.01), None),
-         "HGO, 50 Hz": ("hgo", dict(period=0.02), None),
-         "HGO, 33 Hz": ("hgo", dict(period=0.03), None),
-         "HGO, 20 Hz": ("hgo", dict(period=0.05), None),
+#: label: estimator, pose-sensor settings, encoder counts, discrete form's method
+CASES = {"HGO, pose at 1 kHz": ("hgo", {}, None, None),
+         "HGO, 10 ms latency": ("hgo", dict(latency=0.01), None, None),
+         "HGO, 20 ms latency": ("hgo", dict(latency=0.02), None, None),
+         "HGO, 1 kHz, 10 % dropouts": ("hgo", dict(dropout=0.1), None, None),
+         "HGO, 100 Hz": ("hgo", dict(period=0.01), None, None),
+         "HGO, 50 Hz": ("hgo", dict(period=0.02), None, None),
+         "HGO, 33 Hz": ("hgo", dict(period=0.03), None, None),
+         "HGO, 20 Hz": ("hgo", dict(period=0.05), None, None),
+         "discrete HGO (zoh), pose at 1 kHz": ("hgo", {}, None, "zoh"),
+         "discrete HGO (zoh), 10 ms latency": ("hgo", dict(latency=0.01), None, "zoh"),
+         "discrete HGO (zoh), 50 Hz": ("hgo", dict(period=0.02), None, "zoh"),
+         "discrete HGO (zoh), 20 Hz": ("hgo", dict(period=0.05), None, "zoh"),
          "odometry, 20 Hz, 10 ms latency, 4096 counts": ("odometry",
-                                                         dict(period=0.05, latency=0.01), 4096)}
+                                                         dict(period=0.05, latency=0.01),
+                                                         4096, None)}
 
 
 def measure(t_final=10.0, after=5.0, cases=CASES):
-    """Circle, BSMC at Ts = 1 ms: tracking and v̂ errors per estimator and sensor setting."""
+    """Circle, BSMC at Ts = 1 ms: tracking and v̂ errors per estimator and sensor setting
+    (None: the run diverged)."""
     rows = {}
-    for label, (estimator, pose, counts) in cases.items():
-        resp = run(sensor_loop(estimator=estimator, pose=pose, counts=counts, t_final=t_final))
+    for label, (estimator, pose, counts, discrete) in cases.items():
+        setup = sensor_loop(estimator=estimator, pose=pose, counts=counts, discrete=discrete,
+                            t_final=t_final)
+        try:
+            resp = run(setup)
+        except SimulationError:
+            rows[label] = None
+            continue
         ev = (signal(resp, "v_hat") - signal(resp, "v"))[resp.time >= after]
         rows[label] = (tracking_error(resp, after), float(np.sqrt(np.mean(ev ** 2))))
     return rows
@@ -318,14 +333,18 @@ def measure(t_final=10.0, after=5.0, cases=CASES):
 @pytest.mark.slow
 def test_latency_and_rate_degrade_the_hgo_loop():
     """The doc's claims on a shorter run: latency costs accuracy, a 20 Hz hold breaks the
-    continuous HGO (not the odometry)."""
-    rows = measure(t_final=6.0, after=3.0)
-    base = rows["HGO, pose at 1 kHz"]
-    assert rows["HGO, 10 ms latency"][0] > 1.3 * base[0]
-    assert rows["HGO, 20 Hz"][0] > 10 * base[0]
-    assert rows["odometry, 20 Hz, 10 ms latency, 4096 counts"][0] < 0.03
+    continuous HGO (not the odometry), predicting between 20 Hz fixes does not save it."""
+    names = ("HGO, pose at 1 kHz", "HGO, 10 ms latency", "HGO, 20 Hz",
+             "discrete HGO (zoh), 20 Hz", "odometry, 20 Hz, 10 ms latency, 4096 counts")
+    rows = measure(t_final=6.0, after=3.0, cases={k: CASES[k] for k in names})
+    base = rows[names[0]][0]
+    assert rows[names[1]][0] > 1.3 * base
+    assert rows[names[2]][0] > 10 * base
+    assert rows[names[3]] is None or rows[names[3]][0] > 10 * base
+    assert rows[names[4]][0] < 0.03
 
 
 if __name__ == "__main__":
-    for label, (e, ev) in measure().items():
-        print(f"| {label} | {1e3 * e:.2f} | {ev:.3f} |")
+    for label, row in measure().items():
+        print(f"| {label} | " + ("diverges | – |" if row is None else
+                                 f"{1e3 * row[0]:.2f} | {row[1]:.3f} |"))
