@@ -9,8 +9,8 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import lfilter, ss2tf
 
-from nhcontrol.analysis.tradeoff import (best_eps, chain_matrices, discretize,
-                                         observer_chains, predicted_best_eps, run_point,
+from nhcontrol.analysis.tradeoff import (best_eps, chain_matrices, discretize, observer_chains,
+                                         predicted_best_eps, predicted_velocity_rms, run_point,
                                          steady_covariance, tradeoff_sweep, velocity_bias,
                                          velocity_noise_std, white_noise_velocity_std)
 from nhcontrol.blocks.estimators.sta import STA_TRACKING, sta_smooth
@@ -161,9 +161,11 @@ def test_analyze_tradeoff_writes_its_files(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_measured_velocity_bias_matches_theory():
-    # σ = 0, circle: RMS of v − v̂ over 5-10 s against the bias amplitude/√2
-    for eps in (0.01, 0.005):
-        row = run_point("circle", "hgo", eps, 0.0, t_final=10.0)
-        assert row["v_error_rms"] == pytest.approx(velocity_bias("circle", "hgo", eps)
-                                                   / math.sqrt(2), rel=0.1)
+@pytest.mark.parametrize("eps, sigma", [(0.01, 0.0), (0.005, 0.0), (0.01, 1e-3), (0.004, 1e-3)])
+def test_measured_velocity_error_matches_theory(eps, sigma):
+    # the closed loop on the circle: RMS of v − v̂ over 5-10 s against the bias
+    # amplitude/√2 and the sampled observer's noise gain, in quadrature
+    # (the full grid: 0.97-1.07 of the prediction for ε ≥ 0.004, docs/analysis.md)
+    row = run_point("circle", "hgo", eps, sigma, t_final=10.0)
+    assert row["v_error_rms"] == pytest.approx(
+        predicted_velocity_rms("circle", "hgo", eps, sigma), rel=0.1)
