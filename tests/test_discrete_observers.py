@@ -352,8 +352,10 @@ def test_block_signals_and_bad_settings():
     assert discrete.ehgo_discrete(1e-3, "auto").discretization == "zoh"
     with pytest.raises(ValueError, match="unknown discretization 'implicit' for the hgo"):
         discrete.hgo_discrete(1e-3, "implicit")
-    with pytest.raises(ValueError, match="Ts must be a finite number > 0, got -0.001"):
+    with pytest.raises(ValueError, match="Ts must be > 0, got -0.001"):
         discrete.sta_discrete(-1e-3)
+    with pytest.raises(ValueError, match="Ts must be a finite number, got nan"):
+        discrete.sta_discrete(float("nan"))
     with pytest.raises(ValueError, match="is discrete already"):
         discretize(sampled(continuous("hgo"), 1e-3), 1e-3)
     with pytest.raises(ValueError, match="'plant' is not the HGO.*no discrete form"):
@@ -374,7 +376,8 @@ def test_registry_hook_builds_the_loops_discrete_estimator():
 
 def closed_loop_run(kind, method, Ts=1e-3, eps=0.0025, t_final=8.0, dropout=0.0, late=2.0):
     """The circle's loop sampled at Ts with the discrete observer swapped in (the pose
-    sensor's meas_fresh wired to it). Over the last ``late`` seconds: ``error``, max
+    sensor's meas_fresh wired to it; ``method="stale"``: the continuous observer stepped by
+    RK4, which reads the held last measurement through a dropout). Over the last ``late`` seconds: ``error``, max
     position error [m]; ``layer``, max |si|/μi (< 1: settled inside the boundary layers);
     ``chatter``, max |Δτr| from sample to sample [N m]; inf when the run diverged."""
     from nhcontrol.blocks.sensors import pose_sensor
@@ -384,7 +387,8 @@ def closed_loop_run(kind, method, Ts=1e-3, eps=0.0025, t_final=8.0, dropout=0.0,
     spec = resolve("circle", estimator=kind, eps=None if kind == "sta" else eps,
                    sample_time=Ts, t_final=t_final)
     blocks = {k: sampled(b, Ts) for k, b in blocks_of(spec).items()}
-    blocks["estimator"] = discrete.discrete_form(spec, Ts, method)
+    blocks["estimator"] = (sampled(spec.estimator.build(spec), Ts) if method == "stale" else
+                           discrete.discrete_form(spec, Ts, method))
     blocks["sensor"] = pose_sensor(Ts, dropout=dropout, t_final=t_final, pose0=spec.xhat0)
     loop = closed_loop(**blocks)
     x0 = initial_state(loop, plant=spec.system.initial_state(spec.x0, spec.true))
@@ -424,9 +428,12 @@ def test_closed_loop_extended_hgo_needs_the_exact_step_at_1ms():
 
 
 @pytest.mark.slow
-def test_closed_loop_predicts_through_dropouts():
-    """30 % of the pose samples lost: the zoh HGO predicts over them and still tracks."""
-    assert closed_loop_run("hgo", "zoh", dropout=0.3)["layer"] < 1
+def test_closed_loop_prediction_through_dropouts_needs_the_disturbance_estimate():
+    """30 % of the pose samples lost, ε = 0.0025, Ts = 1 ms: the extended HGO predicts over
+    them with σ̂ held and stays inside the boundary layers (|s|/μ 0.58); the HGO's model
+    alone drifts by Ts σ (σ ≈ 50 m/s² on the circle) a lost sample and leaves them (6.6)."""
+    assert closed_loop_run("ehgo", "zoh", dropout=0.3, t_final=6.0)["layer"] < 1
+    assert closed_loop_run("hgo", "zoh", dropout=0.3, t_final=6.0)["layer"] > 2
 
 
 def table():

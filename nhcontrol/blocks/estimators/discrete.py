@@ -47,7 +47,7 @@ from ...kernel import kernel
 from ...systems.wmr import nf_derivative, pose_coordinates
 from ..compiled import BlockKernels, compiled_block
 from ..signals import ESTIMATE_SIGNALS
-from .common import ESTIMATOR_INPUTS, observer_output_tuple
+from .common import ESTIMATOR_INPUTS, finite, observer_output_tuple
 from .ehgo import ehgo_block_rhs_tuple, ehgo_estimator
 from .hgo import hgo_block_rhs_tuple, hgo_estimator
 from .sta import sta_block_rhs, sta_block_rhs_tuple, sta_estimator, sta_smooth
@@ -194,6 +194,7 @@ def _held_terms(x, u, p0):
 
 @kernel
 def hgo_zoh_update(t, x, u, p):
+    """Block kernel of the "zoh" HGO: the exact channel maps of the kernel vector."""
     zeta, y2, q, f1, f2 = _held_terms(x, u, p[7:12])
     o = 25 if u[5] > 0.5 else 44
     a1, b1 = _chain2(p, o + 3, x[1], x[2], u[2], f1)
@@ -203,6 +204,7 @@ def hgo_zoh_update(t, x, u, p):
 
 @kernel
 def ehgo_zoh_update(t, x, u, p):
+    """Block kernel of the "zoh" extended HGO (σ̂i the third state of channel i)."""
     zeta, y2, q, f1, f2 = _held_terms(x, u, p[9:14])
     o = 29 if u[5] > 0.5 else 62
     a1, b1, c1 = _chain3(p, o + 3, x[1], x[2], x[5], u[2], f1)
@@ -253,6 +255,7 @@ def _sta_implicit_channel(x1, x2, y, f, k1, k2, delta, h):
 
 @kernel
 def sta_implicit_update(t, x, u, p):
+    """Block kernel of the "implicit" super-twisting observer."""
     g, h = _active(p, u, 11), p[22]
     zeta, y2, q, f1, f2 = _held_terms(x, u, p[6:11])
     eta = (x[0] + h * (q + g[5] * zeta)) / (1.0 + h * g[5])  # backward Euler, Lη at the end
@@ -368,8 +371,8 @@ def discretize(block: ct.NonlinearIOSystem, Ts: float, method: str | None = "aut
     """
     kind = _kind(block)
     method = _method(kind, method)
-    if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
-        raise ValueError(f"sample time Ts must be a finite number > 0, got {Ts!r}")
+    if not finite("sample time Ts", Ts) > 0:
+        raise ValueError(f"sample time Ts must be > 0, got {Ts!r}")
     Ts = float(Ts)
     names = tuple(block.kernels.params)
     n = _N[kind]
