@@ -68,7 +68,7 @@ _KEPT_IN_PREDICTION = ("eps1", "eps2", "delta")
 # nominal model): p[:N] those params, p[N:2N] the same with the injection gains
 # zeroed (the prediction), p[2N] = Ts, then the method's coefficients ("zoh":
 # per set, correcting then predicting, the η map (φ, γζ, γq) and each channel's
-# Φ then Γ, row-major).
+# Φ then Γ, row-major), and last (1 for rk4, else 0) and the kind's code.
 _N = {"hgo": 12, "ehgo": 14, "sta": 11}
 
 
@@ -140,33 +140,17 @@ def _rk4(kind, t, x, u, p, n):
 
 
 @kernel
-def hgo_euler_update(t, x, u, p):
-    return _first5(_euler(0, t, x, u, p, 12))
+def explicit_update5(t, x, u, p):
+    """Block kernel of the "euler" and "rk4" HGO and STA (``p[-2]``: 1 rk4; ``p[-1]``: the kind)."""
+    kind = int(p[-1])
+    n = 12 if kind == 0 else 11
+    return _first5(_rk4(kind, t, x, u, p, n) if p[-2] > 0.5 else _euler(kind, t, x, u, p, n))
 
 
 @kernel
-def hgo_rk4_update(t, x, u, p):
-    return _first5(_rk4(0, t, x, u, p, 12))
-
-
-@kernel
-def sta_euler_update(t, x, u, p):
-    return _first5(_euler(1, t, x, u, p, 11))
-
-
-@kernel
-def sta_rk4_update(t, x, u, p):
-    return _first5(_rk4(1, t, x, u, p, 11))
-
-
-@kernel
-def ehgo_euler_update(t, x, u, p):
-    return _euler(2, t, x, u, p, 14)
-
-
-@kernel
-def ehgo_rk4_update(t, x, u, p):
-    return _rk4(2, t, x, u, p, 14)
+def explicit_update7(t, x, u, p):
+    """Block kernel of the "euler" and "rk4" extended HGO (``p[-2]``: 1 rk4)."""
+    return _rk4(2, t, x, u, p, 14) if p[-2] > 0.5 else _euler(2, t, x, u, p, 14)
 
 
 @kernel
@@ -264,11 +248,10 @@ def sta_implicit_update(t, x, u, p):
     return eta, a1, b1, a2, b2
 
 
-_UPDATES = {("hgo", "euler"): hgo_euler_update, ("hgo", "rk4"): hgo_rk4_update,
-            ("hgo", "zoh"): hgo_zoh_update, ("ehgo", "euler"): ehgo_euler_update,
-            ("ehgo", "rk4"): ehgo_rk4_update, ("ehgo", "zoh"): ehgo_zoh_update,
-            ("sta", "euler"): sta_euler_update, ("sta", "rk4"): sta_rk4_update,
-            ("sta", "implicit"): sta_implicit_update}
+#: The kind's code in :func:`_derivative` and the kernel vector.
+_CODE = {"hgo": 0, "sta": 1, "ehgo": 2}
+#: Block kernel of each observer's recommended method.
+_RECOMMENDED = {"hgo": hgo_zoh_update, "ehgo": ehgo_zoh_update, "sta": sta_implicit_update}
 
 
 # ------------------------------------------------------- build-time maps
@@ -384,7 +367,7 @@ def discretize(block: ct.NonlinearIOSystem, Ts: float, method: str | None = "aut
         predicting = np.where(zeroed, 0.0, q)
         exact = ([_zoh_set(q, degree, Ts), _zoh_set(predicting, degree, Ts)]
                  if method == "zoh" else [])
-        return np.concatenate([predicting, [Ts], *exact])
+        return np.concatenate([predicting, [Ts], *exact, [method == "rk4", _CODE[kind]]])
 
     def validate(p):
         # the continuous block's own checks; the derived entries then follow the
@@ -392,7 +375,9 @@ def discretize(block: ct.NonlinearIOSystem, Ts: float, method: str | None = "aut
         q = block.kernel_params(dict(zip(names, p)))
         return np.concatenate([q, derived(q)])
 
-    kernels = BlockKernels(out=observer_output_tuple, update=_UPDATES[kind, method],
+    update = (_RECOMMENDED[kind] if method == METHODS[kind][0] else
+              explicit_update7 if kind == "ehgo" else explicit_update5)
+    kernels = BlockKernels(out=observer_output_tuple, update=update,
                            feedthrough=False, params=names)
     sys = compiled_block(kernels, inputs=DISCRETE_INPUTS, outputs=ESTIMATE_SIGNALS,
                          states=block.state_labels, params=dict(block.params),
