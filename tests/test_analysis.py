@@ -287,8 +287,8 @@ def test_analysis_json_has_the_documented_keys(tracking_report):
     documented = re.findall(r"^\| `([a-z_0-9.\[\]]+)`", DOCS.read_text(), re.M)
     assert len(documented) > 20
     for key in documented:
-        if key.startswith(("heading", "margins_skipped")):
-            continue  # posture / unstable-loop keys
+        if key.startswith(("heading", "margins_skipped", "tradeoff")):
+            continue  # posture / unstable-loop keys; the sweep's (test_tradeoff checks them)
         node = report
         for part in key.replace("[]", "").split("."):
             node = node[0] if isinstance(node, list) else node

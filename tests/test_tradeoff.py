@@ -2,6 +2,8 @@
 
 import json
 import math
+import re
+from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -18,6 +20,7 @@ from nhcontrol.cli import main
 from nhcontrol.sampled import sampled
 from nhcontrol.systems.wmr import pose_coordinates
 
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "analysis.md"
 H1, H2 = 6.0, 11.0  # the tracking HGO's channel 2 (h21, h22)
 
 
@@ -158,6 +161,15 @@ def test_analyze_tradeoff_writes_its_files(tmp_path, capsys):
     assert all(r["diverged"] == (r["eps"] == 0.001) for r in runs)
     assert all(b["eps"] == 0.01 for b in table["best_eps"])
     assert len(table["theory"]) == 4
+    documented = re.findall(r"^\| `(tradeoff[a-z_0-9.\[\]]*)`", DOCS.read_text(), re.M)
+    assert len(documented) >= 5
+    for key in documented:  # every documented key of the section is in the file
+        node = {"tradeoff": table}
+        for part in key.replace("[]", "").split("."):
+            node = node[0] if isinstance(node, list) else node
+            assert part in node, key
+            node = node[part]
+    assert {"method", "message", "v_error_rms"} <= set(runs[0])
 
 
 @pytest.mark.slow
