@@ -319,6 +319,7 @@ class TradeoffResult:
 
     settings: dict
     rows: list = field(default_factory=list)
+    _memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def cells(self, reference: str, estimator: str, key: str = "steady_error") -> np.ndarray:
         """``key`` on the grid, shape (len(noise), len(eps)); NaN where diverged."""
@@ -332,6 +333,11 @@ class TradeoffResult:
 
     def best(self) -> list[dict]:
         """Per reference, observer and σ: the measured best ε and the predicted one."""
+        if "best" not in self._memo:  # the prediction costs ~0.25 s a cell
+            self._memo["best"] = self._best()
+        return self._memo["best"]
+
+    def _best(self) -> list[dict]:
         s = self.settings
         out = []
         for ref in s["references"]:
@@ -347,6 +353,11 @@ class TradeoffResult:
 
     def theory(self) -> list[dict]:
         """The predictions on the grid: bias, noise std and RMS of v − v̂."""
+        if "theory" not in self._memo:
+            self._memo["theory"] = self._theory()
+        return self._memo["theory"]
+
+    def _theory(self) -> list[dict]:
         s, out = self.settings, []
         for ref in s["references"]:
             for est in s["estimators"]:
