@@ -124,6 +124,32 @@ def part_run(repeats: int) -> dict:
     return out
 
 
+def part_sampled(repeats: int, t_final: float) -> dict:
+    """The noisy output-feedback circle (1 mm, sampled at 1 ms), compiled and on python-control."""
+    import numpy as np
+
+    import nhcontrol
+    from nhcontrol.simulate import _run_sampled, build
+
+    kw = dict(estimator="hgo", noise=1e-3, t_final=t_final)
+    nhcontrol.simulate("circle", **kw)  # compile or load once
+    setup = build("circle", **kw)
+    t = np.arange(0.0, t_final + 0.005, 0.01)
+    wall = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        resp = nhcontrol.simulate("circle", **kw)
+        wall.append(time.perf_counter() - start)
+    slow = []
+    for _ in range(2):
+        start = time.perf_counter()
+        _run_sampled(setup, t, 1e3)
+        slow.append(time.perf_counter() - start)
+    return dict(t_final=t_final, samples=int(round(t_final / 1e-3)), method=resp.params["method"],
+                fast_wall=_median(wall), fast_cpu=_cpu_median(lambda: nhcontrol.simulate(
+                    "circle", **kw), repeats), slow_wall=_median(slow))
+
+
 def part_draws(n: int, estimator: str, reference: str) -> dict:
     """Marginal wall time per Monte Carlo draw: run_metrics on 1 and 2 threads."""
     from concurrent.futures import ThreadPoolExecutor
@@ -204,7 +230,7 @@ def _median(values):
 
 
 def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None,
-           quick: bool) -> str:
+           quick: bool, sampled: dict | None = None) -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     ms = {k: 1e3 * v for k, v in run.items() if isinstance(v, float)}
     lines = [
@@ -241,6 +267,14 @@ def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None
         f"| **python-control LSODA / `simulate` fast (wall medians)** | "
         f"**{run['lsoda_wall'] / run['simulate_wall']:.0f}x** |",
     ]
+    if sampled:
+        sp = sampled
+        lines += [
+            f"| noisy circle (σ = 1 mm, HGO, sampled at 1 ms), {sp['t_final']:g} s = "
+            f"{sp['samples']} samples: `simulate` compiled ({sp['method']}) | "
+            f"{1e3 * sp['fast_cpu']:.1f} ms CPU, {1e3 * sp['fast_wall']:.1f} ms wall |",
+            f"| the same loop stepped by python-control (wall) | {sp['slow_wall']:.2f} s "
+            f"(**{sp['slow_wall'] / sp['fast_wall']:.0f}x**) |"]
     for name, d in draws.items():
         lines.append(f"| draw loop, {name}: wall per draw, 1 thread; 2 threads | "
                      f"{1e3 * d['1']['wall_per_draw']:.1f} ms; {1e3 * d['2']['wall_per_draw']:.1f} ms |")
@@ -266,6 +300,7 @@ def main(argv=None) -> int:
     if args.part:
         kind, *rest = args.part
         result = {"rhs": lambda: part_rhs(int(rest[0])), "run": lambda: part_run(int(rest[0])),
+                  "sampled": lambda: part_sampled(int(rest[0]), float(rest[1])),
                   "draws": lambda: part_draws(int(rest[0]), rest[1], rest[2]),
                   "cold": part_cold,
                   "montecarlo": lambda: part_montecarlo(
@@ -279,9 +314,10 @@ def main(argv=None) -> int:
     n = 20 if quick else 100
     draws = {f"{ref} {est}": _child(["draws", str(n), est, ref])
              for ref, est in (("circle", "hgo"), ("circle", "ehgo"), ("posture", "hgo"))}
+    sampled = _child(["sampled", "3" if quick else "11", "5" if quick else "30"])
     mcs = [_child(["montecarlo", str(100 if quick else 1000), "auto"])]
     cold = _child(["cold"]) if args.cold else None
-    text = report(rhs, run, draws, mcs, cold, quick)
+    text = report(rhs, run, draws, mcs, cold, quick, sampled)
     print(text)
     (HERE / "results.md").write_text(text)
     print(f"wrote {HERE / 'results.md'}")

@@ -7,6 +7,7 @@ estimator or controller with the contract's signals drops in.
 from __future__ import annotations
 
 import warnings
+from typing import Sequence
 
 import control as ct
 
@@ -16,7 +17,8 @@ __all__ = ["closed_loop", "LOOP_OUTPUTS"]
 LOOP_OUTPUTS = ("x", "y", "theta", "omega_r", "omega_l", "x_ref", "y_ref", "theta_ref",
                 "tau_r", "tau_l", "taud_r", "taud_l", "x_meas", "y_meas", "theta_meas",
                 "x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat",
-                "s1", "z", "s2", "D", "c1_margin", "tau_act_r", "tau_act_l")
+                "s1", "z", "s2", "D", "c1_margin", "tau_act_r", "tau_act_l",
+                "meas_fresh", "omega_r_enc", "omega_l_enc")
 
 
 def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
@@ -24,6 +26,7 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
                 disturbance: ct.NonlinearIOSystem, sensor: ct.NonlinearIOSystem | None = None,
                 actuator: ct.NonlinearIOSystem | None = None,
                 delay: ct.NonlinearIOSystem | None = None,
+                others: Sequence[ct.NonlinearIOSystem] = (),
                 name: str = "closed_loop") -> ct.InterconnectedSystem:
     """Connect plant, reference, disturbance, (sensor,) estimator and controller.
 
@@ -42,6 +45,9 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
         The digital controller's computation delay: maps the controller's
         ``tau_comp_r, tau_comp_l`` to ``tau_r, tau_l``
         (:func:`nhcontrol.blocks.delay.computation_delay`).
+    others : sequence of NonlinearIOSystem
+        Further blocks (the wheel encoders of :mod:`nhcontrol.blocks.sensors`),
+        connected by their signal names like the rest.
 
     Returns
     -------
@@ -49,8 +55,8 @@ def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,
         No external inputs; outputs: the names of :data:`LOOP_OUTPUTS` that
         some block provides.
     """
-    blocks = [b for b in (plant, disturbance, reference, sensor, estimator, controller, delay,
-                          actuator) if b is not None]
+    blocks = [b for b in (plant, disturbance, reference, *others, sensor, estimator,
+                          controller, delay, actuator) if b is not None]
     provided = {s for b in blocks for s in b.output_labels}
     missing = sorted({s for b in blocks for s in b.input_labels} - provided)
     if missing:

@@ -302,7 +302,10 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
                system: str = "wmr", traces: bool = False, actuator: str | None = None,
                actuator_params: dict | None = None, robot: str | None = None,
                sample_time: float | None = None, delay: float | None = None,
-               noise: float = 0.0) -> MonteCarloResult:
+               noise: float = 0.0, pose_rate: float | None = None,
+               pose_latency: float | None = None, pose_dropout: float | None = None,
+               encoder_counts: int | None = None,
+               discretization: str | None = None) -> MonteCarloResult:
     """Monte Carlo robustness study of the closed loop on the fast path.
 
     Parameters
@@ -351,9 +354,9 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         The actuator between the torque command and the wheels, and a real
         robot's preset (:func:`nhcontrol.spec.resolve`); the draws scale the
         robot's parameters.
-    sample_time, delay, noise
-        The digital controller (:func:`nhcontrol.simulate.simulate`): each
-        draw then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
+    sample_time, delay, noise, pose_rate, pose_latency, pose_dropout, encoder_counts, discretization
+        The digital controller and its sensors (:func:`nhcontrol.simulate.simulate`):
+        each draw then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
         Every draw sees the same noise sequence (seed 0), so the draws
         differ by their parameters and phase alone.
 
@@ -376,7 +379,10 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
                         controller, t_final, disturbance, workers, progress, dt, trace_dt,
                         (rtol, atol, max_step, bound), system,
                         dict(actuator=actuator, actuator_params=actuator_params, robot=robot,
-                             sample_time=sample_time, delay=delay, noise=noise))
+                             sample_time=sample_time, delay=delay, noise=noise,
+                             pose_rate=pose_rate, pose_latency=pose_latency,
+                             pose_dropout=pose_dropout, encoder_counts=encoder_counts,
+                             discretization=discretization))
         if rs is not None:
             result.write_into(rs, traces)
     return result

@@ -26,7 +26,7 @@ from .blocks.actuators import APPLIED_TORQUE
 from .blocks.delay import COMPUTED_TORQUE, computation_delay
 from .blocks.disturbance import disturbance_source
 from .blocks.references import reference_generator
-from .blocks.sensors import sensor
+from .blocks.sensors import encoders, pose_sensor, sensor, wheel_angles
 from .exceptions import KernelError, SimulationError
 from .fast import RunWatch, check_overrides, run_fast, run_fast_sampled
 from .loop import closed_loop
@@ -74,10 +74,11 @@ def blocks_of(spec: LoopSpec) -> dict:
     blocks = dict(plant=spec.system.plant(spec.true), reference=reference_generator(spec.path),
                   disturbance=disturbance_source(amplitude=spec.disturbance),
                   controller=_block(spec, "controller", spec.controller),
-                  estimator=_block(spec, "estimator", spec.estimator))
+                  estimator=_estimator(spec))
     if spec.estimator.measures:
-        blocks["sensor"] = sensor(noise_std=spec.noise, seed=spec.seed,
-                                  Ts=spec.sample_time or DEFAULT_SAMPLE_TIME)
+        blocks["sensor"] = _sensor(spec, "meas_fresh" in blocks["estimator"].input_labels)
+    if spec.encoder_counts is not None:  # the wheel angles, read by encoders at the samples
+        blocks["others"] = [wheel_angles(), encoders(spec.encoder_counts, spec.sample_time)]
     if spec.delay:  # the torques computed at t_k reach the wheels (and observers) later
         blocks["delay"] = computation_delay(spec.delay, spec.sample_time)
         ctrl = blocks["controller"]
@@ -87,6 +88,28 @@ def blocks_of(spec: LoopSpec) -> dict:
         plant = blocks["plant"]
         plant.update_names(inputs=[APPLIED_TORQUE.get(n, n) for n in plant.input_labels])
     return blocks
+
+
+def _estimator(spec: LoopSpec):
+    """The estimator block, or its discrete-time form (``spec.discretization``)."""
+    if spec.discretization is None:
+        return _block(spec, "estimator", spec.estimator)
+    return spec.estimator.discrete_form(spec, spec.sample_time, spec.discretization)
+
+
+def _sensor(spec: LoopSpec, fresh: bool):
+    """The plain pose sensor, or the one with its own timing when asked for or read.
+
+    An estimator that reads ``meas_fresh`` (a discrete form, odometry) needs
+    the timed sensor, which at its defaults measures every sample as the
+    plain one does.
+    """
+    Ts = spec.sample_time or DEFAULT_SAMPLE_TIME
+    if not (spec.pose_sensor or fresh):
+        return sensor(noise_std=spec.noise, seed=spec.seed, Ts=Ts, t_final=spec.t_final)
+    return pose_sensor(Ts, period=spec.pose_period, latency=spec.pose_latency or 0.0,
+                       noise_std=spec.noise, dropout=spec.pose_dropout or 0.0, seed=spec.seed,
+                       t_final=spec.t_final, pose0=spec.xhat0)
 
 
 def build(reference: LoopSpec | str = "circle", **kwargs) -> LoopSetup:
@@ -115,7 +138,8 @@ def build(reference: LoopSpec | str = "circle", **kwargs) -> LoopSetup:
         # python-control interconnects only blocks of one time base: the
         # sampled-data loop holds every input over Ts and integrates each
         # continuous block's own dynamics by RK4 (nhcontrol.sampled)
-        blocks = {k: sampled(b, spec.sample_time) for k, b in blocks.items()}
+        blocks = {k: [sampled(o, spec.sample_time) for o in b] if k == "others" else
+                  sampled(b, spec.sample_time) for k, b in blocks.items()}
     loop = closed_loop(**blocks)
     x_init = _initial_state(loop, spec)
     return LoopSetup(loop, x_init, spec)
@@ -129,7 +153,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
              disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
              gains=None, nominal=None, tau_max=None, eps=None, sample_time=None, dt=0.01,
              method="auto", rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3, system="wmr",
-             params=None, actuator=None, actuator_params=None, robot=None, delay=None):
+             params=None, actuator=None, actuator_params=None, robot=None, delay=None,
+             pose_rate=None, pose_latency=None, pose_dropout=None, encoder_counts=None,
+             discretization=None):
     """Simulate a closed loop of registered blocks.
 
     Parameters
@@ -201,6 +227,11 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     delay : float, optional
         Computation delay of the sampled controller [s], a whole number of
         samples of ``sample_time`` (see :func:`nhcontrol.spec.resolve`).
+    pose_rate, pose_latency, pose_dropout, encoder_counts, discretization
+        The pose sensor's rate [Hz], latency [s] and dropout probability,
+        wheel encoders (counts per revolution) and the observer's
+        discrete-time form: see :func:`nhcontrol.spec.resolve` and
+        ``docs/sensors.md``.
 
     Returns
     -------
@@ -222,7 +253,9 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
     spec = resolve(reference, controller, estimator, uncertainty, disturbance, noise, t_final,
                    x0, xhat0, seed, gains, nominal, tau_max, eps, sample_time, system,
                    actuator=actuator, actuator_params=actuator_params, robot=robot,
-                   delay=delay)
+                   delay=delay, pose_rate=pose_rate, pose_latency=pose_latency,
+                   pose_dropout=pose_dropout, encoder_counts=encoder_counts,
+                   discretization=discretization)
     dt = _positive("dt", dt)
     setup = build(spec)
     check_memory(setup, spec.t_final, min(dt, spec.sample_time or dt))

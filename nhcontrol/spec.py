@@ -24,6 +24,9 @@ __all__ = ["LoopSpec", "resolve", "DEFAULT_SAMPLE_TIME"]
 
 #: Sample time of a sampled-data loop (EKF, measurement noise) unless given [s].
 DEFAULT_SAMPLE_TIME = 1e-3
+#: Encoder counts per wheel revolution when the odometry estimator needs encoders and
+#: none are given: the 12-bit encoder of the TurtleBot3's XL430-W250 (docs/robots.md).
+DEFAULT_ENCODER_COUNTS = 4096
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,17 @@ class LoopSpec:
     delay : int
         Computation delay of the digital controller in samples of
         ``sample_time`` (0: none; :func:`nhcontrol.blocks.delay.computation_delay`).
+    pose_period, pose_latency, pose_dropout : float or None
+        The pose sensor's own measurement period and latency [s] and the
+        probability that a measurement is lost (None: the plain sensor, a
+        measurement every sample; :func:`nhcontrol.blocks.sensors.pose_sensor`).
+    encoder_counts : int or None
+        Wheel encoders with this many counts per revolution (None: none;
+        :func:`nhcontrol.blocks.sensors.encoders`).
+    discretization : str or None
+        The estimator's discrete-time form (``"zoh"``, ``"implicit"``,
+        ``"rk4"``, ``"euler"``: :mod:`nhcontrol.blocks.estimators.discrete`);
+        None: its continuous block stepped by RK4 (:func:`nhcontrol.sampled.sampled`).
     """
 
     system: Any
@@ -95,6 +109,11 @@ class LoopSpec:
     actuator_params: dict = field(default_factory=dict)
     robot: str | None = None
     delay: int = 0
+    pose_period: float | None = None
+    pose_latency: float | None = None
+    pose_dropout: float | None = None
+    encoder_counts: int | None = None
+    discretization: str | None = None
 
     @property
     def posture(self) -> bool:
@@ -133,7 +152,16 @@ class LoopSpec:
                     t_final=self.t_final,
                     actuator="ideal" if self.actuator is None else self.actuator.name,
                     actuator_params=dict(self.actuator_params), robot=self.robot,
-                    delay=self.delay * self.sample_time if self.delay else 0.0)
+                    delay=self.delay * self.sample_time if self.delay else 0.0,
+                    pose_period=self.pose_period, pose_latency=self.pose_latency,
+                    pose_dropout=self.pose_dropout, encoder_counts=self.encoder_counts,
+                    discretization=self.discretization)
+
+    @property
+    def pose_sensor(self) -> bool:
+        """The loop's sensor is :func:`~nhcontrol.blocks.sensors.pose_sensor` (its own timing)."""
+        return any(v is not None for v in (self.pose_period, self.pose_latency,
+                                           self.pose_dropout))
 
     def replace(self, **changes) -> "LoopSpec":
         """A copy with some fields changed (not re-checked: use :func:`resolve` for user input)."""
@@ -182,7 +210,8 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
             disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
             gains=None, nominal=None, tau_max=None, eps=None, sample_time=None,
             system="wmr", actuator=None, actuator_params=None, robot=None,
-            delay=None) -> LoopSpec:
+            delay=None, pose_rate=None, pose_latency=None, pose_dropout=None,
+            encoder_counts=None, discretization=None) -> LoopSpec:
     """Resolve and check a loop's settings; arguments as :func:`nhcontrol.simulate`.
 
     Parameters
@@ -205,6 +234,22 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         Computation delay of the digital controller [s]: its torques reach
         the wheels this much later. A whole number of samples of
         ``sample_time``, which it needs.
+    pose_rate, pose_latency, pose_dropout : float, optional
+        The pose sensor's own rate [Hz] (its period a whole number of
+        samples), latency [s] (whole samples) and the probability that a
+        measurement is lost [0, 1); any of them makes the loop sampled
+        (1 ms unless ``sample_time``) with
+        :func:`~nhcontrol.blocks.sensors.pose_sensor`.
+    encoder_counts : int, optional
+        Wheel encoders with this many counts per revolution; the
+        ``"odometry"`` estimator reads them (default then
+        :data:`DEFAULT_ENCODER_COUNTS`).
+    discretization : str, optional
+        The observer's discrete-time form in a sampled loop: ``"auto"`` (the
+        recommended: ``"zoh"`` for the HGOs, ``"implicit"`` for the STA),
+        ``"zoh"``, ``"implicit"``, ``"rk4"`` or ``"euler"``
+        (:mod:`nhcontrol.blocks.estimators.discrete`). Default: the
+        continuous block stepped by RK4, which ``"rk4"`` equals.
 
     Returns
     -------
@@ -280,10 +325,19 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         est.validate(est_gains)
     pose0 = _pose(sc.x0 if x0 is None else x0, "x0")
     hat0 = _pose(sc.xhat0 if xhat0 is None else xhat0, "xhat0") if est.measures else None
-    if est.discrete or noise:
+    sensing = _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts,
+                       discretization)
+    if est.discrete or noise or any(v is not None for v in sensing.values()):
         # the EKF is discrete time; noise is a sampled signal (constant over
-        # cells), which a continuous solver would have to step through anyway
+        # cells), which a continuous solver would have to step through anyway;
+        # the sensors and the observers' discrete forms live at the samples
         sample_time = DEFAULT_SAMPLE_TIME if sample_time is None else sample_time
+    if sensing["pose_period"] and not _is_whole(sensing["pose_period"] / sample_time):
+        raise ValueError(f"pose_rate = {pose_rate:g} Hz is not a whole number of samples of "
+                         f"sample_time = {sample_time:g} s per measurement "
+                         f"({sensing['pose_period'] / sample_time:.6g} samples)")
+    if sensing["pose_latency"]:
+        _whole_samples("pose_latency", sensing["pose_latency"], sample_time)
     samples = _delay_samples(delay, sample_time)
     if sample_time is not None:
         _whole_samples("t_final", t_final, sample_time)
@@ -298,16 +352,68 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
                     nominal=nominal, uncertainty=unc, disturbance=amplitude, noise=noise,
                     seed=int(seed), sample_time=sample_time, x0=pose0, xhat0=hat0,
                     t_final=t_final, actuator=None if act.build is None else act,
-                    actuator_params=act_params, delay=samples)
+                    actuator_params=act_params, delay=samples, **sensing)
+
+
+def _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts, discretization) -> dict:
+    """The sensor and discretization settings of :func:`resolve`, checked."""
+    out = dict(pose_period=None, pose_latency=None, pose_dropout=None,
+               encoder_counts=None, discretization=None)
+    given = {k: v for k, v in dict(pose_rate=pose_rate, pose_latency=pose_latency,
+                                   pose_dropout=pose_dropout).items() if v is not None}
+    if given and not est.measures:
+        raise ValueError(f"{', '.join(given)} {'needs' if len(given) == 1 else 'need'} an "
+                         f"estimator that reads the measured pose; "
+                         f"the {est.name!r} estimator passes the true state through")
+    if pose_rate is not None:
+        out["pose_period"] = 1.0 / _number("pose_rate", pose_rate,
+                                           lambda v: math.isfinite(v) and v > 0, "> 0 [Hz]")
+    if pose_latency is not None:
+        out["pose_latency"] = _number("pose_latency", pose_latency,
+                                      lambda v: math.isfinite(v) and v >= 0, ">= 0 [s]")
+    if pose_dropout is not None:
+        out["pose_dropout"] = _number("pose_dropout", pose_dropout, lambda v: 0 <= v < 1,
+                                      "a probability in [0, 1)")
+    if encoder_counts is None and est.name == "odometry":
+        encoder_counts = DEFAULT_ENCODER_COUNTS
+    if encoder_counts is not None:
+        n = _number("encoder_counts", encoder_counts, lambda v: v >= 1 and v == int(v),
+                    "a whole number of counts per revolution >= 1")
+        out["encoder_counts"] = int(n)
+    if discretization is not None:
+        methods = _discrete_methods(est)
+        if not methods:
+            raise ValueError(f"the {est.name!r} estimator has no discrete-time forms "
+                             f"(discretization applies to {', '.join(_with_discrete_forms())})")
+        if discretization not in ("auto", *methods):
+            raise ValueError(f"discretization {discretization!r} does not apply to the "
+                             f"{est.name!r} estimator; it has: auto, {', '.join(methods)}")
+        out["discretization"] = methods[0] if discretization == "auto" else discretization
+    return out
+
+
+def _discrete_methods(est) -> tuple:
+    if est.discrete_form is None:
+        return ()
+    from .blocks.estimators.discrete import METHODS  # blocks import this module
+    return METHODS.get(est.name, ())
+
+
+def _with_discrete_forms():
+    return [n for n, e in ESTIMATORS.items() if e.discrete_form is not None]
 
 
 def _whole_samples(name, value, sample_time) -> int:
     """``value`` [s] in samples of ``sample_time``; a one-line error if not a whole number."""
     n = value / sample_time
-    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+    if not _is_whole(n):
         raise ValueError(f"{name} = {value:g} s is not a whole number of samples of "
                          f"sample_time = {sample_time:g} s ({n:.6g} samples)")
     return int(round(n))
+
+
+def _is_whole(n: float) -> bool:
+    return abs(n - round(n)) <= 1e-9 * max(1.0, abs(n))
 
 
 def _delay_samples(delay, sample_time) -> int:

@@ -99,6 +99,19 @@ def test_nonlinear_loop_through_a_pure_delay_brackets_the_margin(hgo_loop, name,
     assert check["consistent"], check
 
 
+@pytest.mark.slow  # two nonlinear delay runs per case, ~10-60 s each
+@pytest.mark.parametrize("estimator", ["state", "ehgo", "sta"])
+@pytest.mark.parametrize("name, channels", [("tau_l", (1,)), ("common", (0, 1))])
+def test_every_estimators_nonlinear_delay_brackets_its_margin(estimator, name, channels):
+    """The table of delay margins holds for each loop: stable at 0.9 x, unstable at 1.1 x."""
+    cfg = AnalysisConfig("tracking", estimator)
+    x_op = operating_point(analysis_loop(cfg), cfg).states
+    dm = delay_margins(cfg, x_op, OMEGA)[name]
+    check = nonlinear_delay_check(cfg, x_op, channels, dm["delay_margin"], dm["w_crossover"],
+                                  rel=0.1)
+    assert check["consistent"], check
+
+
 def test_split_loop_closes_back_to_the_closed_loop(hgo_loop):
     cfg, x_op, _, parts = hgo_loop
     A = linearize(analysis_loop(cfg), x_op, []).A

@@ -8,6 +8,7 @@ same kernels in the same order, so they agree to the last bit.
 """
 
 import math
+import re
 
 import control as ct
 import numpy as np
@@ -131,3 +132,53 @@ def test_monte_carlo_runs_sampled_draws_compiled():
                      resp.outputs[resp.output_labels.index(b)] for a, b in
                      (("x", "x_ref"), ("y", "y_ref"))))
     assert res.table["final_position_error"][1] == pytest.approx(err[-1], rel=1e-12)
+
+
+# ------------------------------------------------------------ sensors and discrete forms wired
+
+@pytest.mark.slow  # three more loop variants to compile
+@pytest.mark.parametrize("kwargs", [
+    dict(estimator="odometry", pose_rate=20, pose_latency=0.01),
+    dict(estimator="hgo", pose_rate=50, pose_latency=0.01, pose_dropout=0.1, noise=1e-4),
+    dict(estimator="sta", discretization="auto", encoder_counts=1024, delay=1e-3)])
+def test_sensors_and_discrete_observers_run_compiled_bit_for_bit(kwargs):
+    setup = build("circle", t_final=1.0, **kwargs)
+    t = T[T <= 1.0]
+    fastest = run_loop(setup, t)
+    assert fastest.params["method"] == "sampled-fast"
+    np.testing.assert_array_equal(fastest.states, _run_sampled(setup, t, 1e3).states)
+
+
+def test_the_loop_takes_the_sensors_it_is_asked_for():
+    odo = build("circle", estimator="odometry", pose_rate=20, t_final=1.0)
+    names = [b.name for b in odo.loop.syslist]
+    assert {"wheel_angles", "encoders", "sensor"} <= set(names)
+    assert "meas_fresh" in odo.loop.output_labels and "omega_r_enc" in odo.loop.output_labels
+    rec = odo.spec.settings()
+    assert (rec["pose_period"], rec["encoder_counts"], rec["sample_time"]) == (0.05, 4096, 1e-3)
+    zoh = build("circle", estimator="hgo", discretization="auto", t_final=1.0)
+    assert zoh.spec.discretization == "zoh" and zoh.spec.sample_time == 1e-3
+    assert "meas_fresh" in zoh.loop.syslist[[b.name for b in zoh.loop.syslist].index(
+        "estimator")].input_labels
+    plain = build("circle", estimator="hgo", noise=1e-3, t_final=1.0)
+    assert "meas_fresh" not in plain.loop.output_labels  # the paper's loop is unchanged
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--estimator", "hgo", "--pose-rate", "300"], "pose_rate = 300 Hz is not a whole number"),
+    (["--estimator", "hgo", "--pose-latency", "0.0015"], "pose_latency = 0.0015 s is not"),
+    (["--estimator", "hgo", "--pose-dropout", "1"], r"probability in \[0, 1\)"),
+    (["--pose-rate", "50"], "needs an estimator that reads the measured pose"),
+    (["--estimator", "sta", "--discretization", "zoh"], "it has: auto, implicit, rk4, euler"),
+    (["--estimator", "ekf", "--discretization", "auto"], "has no discrete-time forms"),
+    (["--encoder-counts", "0"], "positive integer"),
+    (["--delay", "-0.001", "--sample-time", "0.001"], "must be >= 0"),
+    (["--delay", "0.001"], "needs a sampled-data loop"),
+    (["--sample-time", "0.001", "--t-final", "1.0005"], "not a whole number of samples")])
+def test_bad_digital_and_sensor_options_are_one_line_and_exit_2(argv, match, capsys, tmp_path):
+    from nhcontrol.cli import main
+    assert main(["simulate", *argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert re.search(match, err), err
+    assert not (tmp_path / "out").exists()

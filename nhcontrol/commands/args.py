@@ -124,7 +124,10 @@ def loop_extras(args: argparse.Namespace) -> dict:
     """The actuator, robot and digital-controller options as keyword arguments of
     :func:`nhcontrol.resolve`."""
     return dict(actuator=args.actuator, actuator_params=dict(args.actuator_params) or None,
-                robot=args.robot, sample_time=args.sample_time, delay=args.delay)
+                robot=args.robot, sample_time=args.sample_time, delay=args.delay,
+                pose_rate=args.pose_rate, pose_latency=args.pose_latency,
+                pose_dropout=args.pose_dropout, encoder_counts=args.encoder_counts,
+                discretization=args.discretization)
 
 
 def given_options(args: argparse.Namespace) -> set[str]:
@@ -142,7 +145,7 @@ def nonnegative_float(text: str) -> float:
 
 
 def add_digital_options(p: argparse.ArgumentParser) -> None:
-    """The digital controller: its sample time and computation delay."""
+    """The digital controller (sample time, computation delay, observer form) and the sensors."""
     p.add_argument("--sample-time", type=positive_float, default=None, metavar="S",
                    help="run the loop sampled: controller and estimator every S seconds, "
                         "torques held (zero-order hold) [s] (default: continuous time; with "
@@ -150,6 +153,23 @@ def add_digital_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay", type=nonnegative_float, default=None, metavar="S",
                    help="computation delay of the sampled controller [s]: its torques reach "
                         "the wheels S later; whole samples of --sample-time (default 0)")
+    p.add_argument("--discretization", default=None,
+                   choices=["auto", "zoh", "implicit", "rk4", "euler"],
+                   help="the observer's discrete-time form in the sampled loop: auto (zoh for "
+                        "the HGOs, implicit for the STA), or a method (default: the continuous "
+                        "observer stepped by RK4)")
+    p.add_argument("--pose-rate", type=positive_float, default=None, metavar="HZ",
+                   help="the pose sensor's own rate [Hz], a whole number of samples per "
+                        "measurement (default: every sample)")
+    p.add_argument("--pose-latency", type=nonnegative_float, default=None, metavar="S",
+                   help="delay from taking a pose measurement to delivering it [s], whole "
+                        "samples (default 0)")
+    p.add_argument("--pose-dropout", type=nonnegative_float, default=None, metavar="P",
+                   help="probability that a pose measurement is lost, in [0, 1) (default 0)")
+    p.add_argument("--encoder-counts", type=positive_int, default=None, metavar="N",
+                   help="wheel encoders of N counts per revolution, speed by differencing at "
+                        "the sample rate (the odometry estimator reads them; default 4096 "
+                        "there, none otherwise)")
 
 
 def add_loop_options(p: argparse.ArgumentParser, estimator: str = "state",
