@@ -281,9 +281,11 @@ def run_point(reference: str, estimator: str, eps: float, noise: float, seed: in
 
     Returns a row: the settings, ``steady_error`` (RMS position error over
     the last ``window`` of the run [m]), ``v_error_rms`` (RMS of v − v̂ there
-    [m/s]), ``final_error`` [m], ``diverged`` and, for a diverged run, the
-    ``message`` of its :class:`~nhcontrol.exceptions.SimulationError` (the
-    errors then None).
+    [m/s]), ``final_error`` [m], ``method`` (the path that ran), ``diverged``
+    and, for a diverged run, the ``message`` of its
+    :class:`~nhcontrol.exceptions.SimulationError` or of the ``ValueError`` a
+    kernel raises on a blown-up state (the errors then None). Bad settings
+    raise before the run.
     """
     from ..simulate import simulate
     from ..scenarios import get_scenario
