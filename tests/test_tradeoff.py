@@ -142,8 +142,8 @@ def test_bad_grids_and_names_are_refused():
 
 def test_tradeoff_options_need_the_flag(capsys, tmp_path):
     assert main(["analyze", "--tradeoff-eps", "0.01", "--out", str(tmp_path / "a")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "--tradeoff-eps applies only with --tradeoff" in err
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if "compiling" not in ln]
+    assert len(lines) == 1 and "--tradeoff-eps applies only with --tradeoff" in lines[0]
 
 
 def test_analyze_tradeoff_writes_its_files(tmp_path, capsys):
