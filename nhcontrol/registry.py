@@ -101,8 +101,11 @@ class EstimatorEntry:
         estimator as a discrete-time block at sample time ``Ts``, stepped by
         ``method`` ("auto": its recommended one; see
         :mod:`nhcontrol.blocks.estimators.discrete`), with the extra input
-        ``meas_fresh``. None: a sampled loop steps the continuous block by
-        RK4 (:mod:`nhcontrol.sampled`).
+        ``meas_fresh``. None: the forms of
+        :mod:`nhcontrol.blocks.estimators.discrete` where it knows the
+        estimator (the HGO, the extended HGO, the super-twisting observer,
+        by name: that module imports theirs, so they cannot name it back),
+        else none (a sampled loop steps the continuous block by RK4).
     """
 
     name: str

@@ -24,6 +24,7 @@ import numpy as np
 
 from .blocks.actuators import APPLIED_TORQUE
 from .blocks.delay import COMPUTED_TORQUE, computation_delay
+from .blocks.estimators.discrete import form_of
 from .blocks.disturbance import disturbance_source
 from .blocks.references import reference_generator
 from .blocks.sensors import encoders, pose_sensor, sensor, wheel_angles
@@ -94,7 +95,7 @@ def _estimator(spec: LoopSpec):
     """The estimator block, or its discrete-time form (``spec.discretization``)."""
     if spec.discretization is None:
         return _block(spec, "estimator", spec.estimator)
-    return spec.estimator.discrete_form(spec, spec.sample_time, spec.discretization)
+    return form_of(spec.estimator)(spec, spec.sample_time, spec.discretization)
 
 
 def _sensor(spec: LoopSpec, fresh: bool):

@@ -393,14 +393,15 @@ def _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts, discret
 
 
 def _discrete_methods(est) -> tuple:
-    if est.discrete_form is None:
+    """The methods of the estimator's discrete forms (a user's hook: "auto" alone)."""
+    from .blocks.estimators.discrete import METHODS, form_of  # blocks import this module
+    if form_of(est) is None:
         return ()
-    from .blocks.estimators.discrete import METHODS  # blocks import this module
-    return METHODS.get(est.name, ())
+    return ("auto",) if est.discrete_form is not None else METHODS[est.name]
 
 
 def _with_discrete_forms():
-    return [n for n, e in ESTIMATORS.items() if e.discrete_form is not None]
+    return [n for n, e in ESTIMATORS.items() if _discrete_methods(e)]
 
 
 def _whole_samples(name, value, sample_time) -> int:

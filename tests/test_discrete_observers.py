@@ -365,11 +365,11 @@ def test_block_signals_and_bad_settings():
 def test_registry_hook_builds_the_loops_discrete_estimator():
     from nhcontrol.spec import resolve
     spec = resolve("circle", estimator="ehgo", eps=0.0025, sample_time=1e-3)
-    blk = ESTIMATORS["ehgo"].discrete_form(spec, 1e-3, "auto")
+    blk = discrete.form_of(ESTIMATORS["ehgo"])(spec, 1e-3, "auto")
     assert blk.dt == 1e-3 and blk.discretization == "zoh" and blk.nstates == 7
     assert blk.params["ehgo_eps1"] == 0.0025
-    assert ESTIMATORS["state"].discrete_form is None
-    assert all(ESTIMATORS[k].discrete_form is not None for k in METHODS)
+    assert discrete.form_of(ESTIMATORS["state"]) is None
+    assert all(discrete.form_of(ESTIMATORS[k]) is discrete.discrete_form for k in METHODS)
 
 
 # ------------------------------------------------------------ closed loop

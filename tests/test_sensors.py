@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from nhcontrol.blocks.estimators import odometry_estimator
+from nhcontrol.blocks.estimators.discrete import form_of
 from nhcontrol.blocks.sensors import (ENCODER_OUTPUTS, NoiseSequence, dropout_table, encoders,
                                       pose_sensor, sensor, wheel_angles)
 from nhcontrol.exceptions import ParameterError, SimulationError
@@ -35,7 +36,7 @@ def sensor_loop(reference="circle", estimator="hgo", pose=None, counts=None, Ts=
     spec = resolve(reference, estimator=estimator, sample_time=Ts, **kw)
     blocks = blocks_of(spec)
     if discrete is not None:
-        blocks["estimator"] = spec.estimator.discrete_form(spec, Ts, discrete)
+        blocks["estimator"] = form_of(spec.estimator)(spec, Ts, discrete)
     if sensor_block is not None:
         blocks["sensor"] = sensor_block
     if pose is not None:

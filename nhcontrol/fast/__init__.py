@@ -373,7 +373,10 @@ def run_fast_sampled(setup, timepts, bound=1e3, params=None, max_wall=None):
     fl = fast_loop(setup, params)
     Ts = fl.settings["dt"]
     steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
-    states, out, bad, spent = step_samples(fl, steps, bound, max_wall)
+    try:
+        states, out, bad, spent = step_samples(fl, steps, bound, max_wall)
+    except (ValueError, ZeroDivisionError) as exc:  # a kernel refusing overflowed values
+        raise SimulationError(f"sampled-data run failed (the state overflowed): {exc}") from None
     if spent:
         k = int(np.argmax(np.isnan(states[:, 0])))
         raise SimulationError(f"wall-time budget of {max_wall:g} s spent at t = "

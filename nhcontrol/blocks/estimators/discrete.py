@@ -52,7 +52,7 @@ from .ehgo import ehgo_block_rhs_tuple, ehgo_estimator
 from .hgo import hgo_block_rhs_tuple, hgo_estimator
 from .sta import sta_block_rhs, sta_block_rhs_tuple, sta_estimator, sta_smooth
 
-__all__ = ["DISCRETE_INPUTS", "METHODS", "discretize", "discrete_form", "hgo_discrete",
+__all__ = ["DISCRETE_INPUTS", "METHODS", "discretize", "discrete_form", "form_of", "hgo_discrete",
            "ehgo_discrete", "sta_discrete", "sta_implicit_error", "zoh_chain"]
 
 DISCRETE_INPUTS = ESTIMATOR_INPUTS + ("meas_fresh",)
@@ -401,6 +401,19 @@ def ehgo_discrete(Ts: float, method: str = "zoh", **settings) -> ct.NonlinearIOS
 def sta_discrete(Ts: float, method: str = "implicit", **settings) -> ct.NonlinearIOSystem:
     """:func:`discretize` of ``sta_estimator(**settings)``."""
     return discretize(sta_estimator(**settings), Ts, method)
+
+
+def form_of(entry):
+    """The discrete-form builder of a registry entry: its own hook, or this module's.
+
+    Returns
+    -------
+    callable or None
+        ``form(spec, Ts, method)``; None: the estimator has no discrete form.
+    """
+    if entry.discrete_form is not None:
+        return entry.discrete_form
+    return discrete_form if entry.name in METHODS else None
 
 
 def discrete_form(spec, Ts: float, method: str | None = "auto") -> ct.NonlinearIOSystem:

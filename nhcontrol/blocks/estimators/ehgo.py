@@ -12,7 +12,7 @@ from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry
 from ...systems.wmr import WMRParameters, nf_derivative
 from .common import XHAT0_TRACKING, measured_errors, observer_block, validate_observer_gains
-from .hgo import (HGO_POSTURE, HGO_STATES, HGO_TRACKING, discrete_estimator_form, hgo_estimator,
+from .hgo import (HGO_POSTURE, HGO_STATES, HGO_TRACKING, hgo_estimator,
                   hgo_gains, hgo_initial_state)
 
 __all__ = ["EHGO_STATES", "EHGO_GAIN_NAMES", "EHGO_PREFIX", "EHGO_TRACKING", "EHGO_POSTURE",
@@ -198,5 +198,4 @@ ESTIMATORS.register(EstimatorEntry(
                                               xhat0=spec.xhat0),
     gains=lambda kind, eps: extend_hgo_gains(hgo_gains(kind, eps)),
     validate=lambda g: validate_ehgo_gains(**g), uses_eps=True,
-    discrete_form=discrete_estimator_form,
     help="extended high-gain observer: the HGO plus a disturbance estimate per channel"))

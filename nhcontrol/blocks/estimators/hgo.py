@@ -21,7 +21,7 @@ from .common import (XHAT0_TRACKING, measured_errors, observer_block, pose_guess
 __all__ = ["HGO_STATES", "HGO_GAIN_NAMES", "HGO_PREFIX", "HGO_TRACKING", "HGO_POSTURE", "hgo_rhs",
            "hgo_injection", "validate_hgo_gains", "hgo_initial_state", "hgo_estimator",
            "hgo_block_rhs", "hgo_block_rhs_tuple", "hgo_gains", "hgo_derivative",
-           "injection_terms", "discrete_estimator_form"]
+           "injection_terms"]
 
 HGO_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
 HGO_GAIN_NAMES = ("h11", "h12", "h21", "h22", "eps1", "eps2", "L_eta")
@@ -203,15 +203,8 @@ def hgo_gains(kind: str = "tracking", eps: float | None = None) -> dict[str, flo
     return gains
 
 
-def discrete_estimator_form(spec, Ts, method):
-    """The registry's ``discrete_form`` hook (:mod:`.discrete` imports this module)."""
-    from .discrete import discrete_form
-    return discrete_form(spec, Ts, method)
-
-
 ESTIMATORS.register(EstimatorEntry(
     "hgo", build=lambda spec: hgo_estimator(**spec.estimator_gains, p0=spec.nominal,
                                             xhat0=spec.xhat0),
     gains=hgo_gains, validate=lambda g: validate_hgo_gains(**g), uses_eps=True,
-    discrete_form=discrete_estimator_form,
     help="the paper's high-gain observer (Eq. 72)"))

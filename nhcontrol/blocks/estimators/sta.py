@@ -23,7 +23,7 @@ from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry
 from ...systems.wmr import WMRParameters, nf_derivative
 from .common import XHAT0_TRACKING, finite, measured_errors, observer_block
-from .hgo import HGO_STATES, discrete_estimator_form, hgo_initial_state
+from .hgo import HGO_STATES, hgo_initial_state
 
 __all__ = ["STA_STATES", "STA_GAIN_NAMES", "STA_PREFIX", "STA_BOUNDS", "STA_TRACKING",
            "STA_POSTURE", "sta_smooth", "sta_injection", "sta_rhs", "sta_block_rhs",
@@ -322,5 +322,4 @@ ESTIMATORS.register(EstimatorEntry(
     "sta", build=lambda spec: sta_estimator(**spec.estimator_gains, p0=spec.nominal,
                                             xhat0=spec.xhat0),
     gains=sta_gains, validate=lambda g: validate_sta_gains(**g),
-    discrete_form=discrete_estimator_form,
     help="super-twisting sliding-mode observer (Davila, Fridman and Levant 2005)"))
