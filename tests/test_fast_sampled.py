@@ -32,7 +32,7 @@ def noisy():
 
 @pytest.fixture(scope="module")
 def delayed():
-    return build("posture", estimator="hgo", sample_time=1e-3, delay=2e-3, t_final=1.5)
+    return build("circle", estimator="hgo", sample_time=1e-3, delay=2e-3, t_final=1.5)
 
 
 @pytest.mark.parametrize("which", ["noisy", "delayed"])
@@ -182,3 +182,19 @@ def test_bad_digital_and_sensor_options_are_one_line_and_exit_2(argv, match, cap
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert re.search(match, err), err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_sampled_loop_tends_to_the_continuous_loop_at_first_order():
+    """Zero-order hold: the sampled circle's pose deviation from the continuous run shrinks
+    with Ts, its ratio per halving tending to 2 from above (measured 2.75, 2.58, 2.32 from
+    Ts = 2 ms; 2.28 at the next halving: the HGO's peaking adds higher orders at coarse Ts)."""
+    t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    reference = run_loop(build("circle", estimator="hgo", t_final=2.0), t, rtol=1e-10,
+                         atol=1e-12, max_step=1e-3).states[:3]
+    gaps = []
+    for Ts in (2e-3, 1e-3, 5e-4, 2.5e-4):
+        run = run_loop(build("circle", estimator="hgo", sample_time=Ts, t_final=2.0), t)
+        gaps.append(float(np.max(np.abs(run.states[:3] - reference))))
+    ratios = np.array(gaps[:-1]) / np.array(gaps[1:])
+    assert np.all((ratios > 1.8) & (ratios < 3.0)) and ratios[-1] < 2.5, (gaps, ratios)
+    assert np.all(np.diff(ratios) < 0), ratios  # towards first order

@@ -196,17 +196,21 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
     own = set(params)
     prefixes = {k.split("_", 1)[0] + "_" for k in own if "_" in k}
 
-    checked = [None, -1]  # the params dict whose keys were checked, and its size
+    checked = [None, -1]  # the params dict whose keys were checked last, and its size
+    known = set()  # key sets already checked (a new merged dict per dynamics() call)
     last = [None, full_default]  # the values last seen and their checked kernel vector
 
     def pvec(prm):
         # python-control hands every call of a run the same merged dict: check its
-        # keys once per dict (and again if keys are added); its values are compared
-        # as a tuple, and only a change builds and validates a new vector
+        # keys once per key set; its values are compared as a tuple, and only a
+        # change builds and validates a new vector
         if not prm:
             return full_default
         if prm is not checked[0] or len(prm) != checked[1]:
-            _unknown_keys(prm, own, prefixes, name)
+            keys = tuple(prm)
+            if keys not in known:
+                _unknown_keys(prm, own, prefixes, name)
+                known.add(keys)
             checked[0], checked[1] = prm, len(prm)
         values = tuple([prm.get(k, d) for k, d in zip(names, default_values)])
         if values == last[0]:
