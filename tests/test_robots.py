@@ -1,7 +1,9 @@
 """The TurtleBot3 Burger preset: its sourced numbers, its gains rule, its runs with the motor model."""
 
+import importlib.util
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,11 @@ from nhcontrol.robots import SPEED_MARGIN, robot, time_scaled_gains
 from nhcontrol.spec import resolve
 
 BURGER = "turtlebot3_burger"
+
+_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "robot_runs.py"
+_spec = importlib.util.spec_from_file_location("robot_runs", _PATH)
+robot_runs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(robot_runs)
 
 
 def signal(resp, name):
@@ -98,3 +105,79 @@ def test_the_presets_full_runs_converge_with_the_motor(reference):
                          signal(resp, "y") - signal(resp, "y_ref"))
         assert error[-1] < 0.02
         assert peak_wheel_speed(resp) < 1.1 * tb.motor.no_load_speed  # back-EMF caps the speed
+
+
+# The preset's realistic runs (benchmarks/robot_runs.py, docs/robots.md "Sampled, noisy
+# runs"): 1 ms controller, 1 mm / 1 mrad pose noise, the motors. Each threshold is the
+# table's value with a margin; a row is the benchmark's own run and measures.
+
+def _row(reference, **run_settings):
+    row = robot_runs.run(reference, "test", run_settings)
+    assert row["status"] == "ok", row["status"]
+    return row
+
+
+def test_the_sampled_noisy_circle_with_the_hgo_converges():
+    """Table: 16.9 mm steady error (state feedback 3.2), v̂ within 0.05 m/s rms, 0.25 N m."""
+    tb = robot(BURGER)
+    row = _row("circle", estimator="hgo", discretization="auto")
+    assert row["max_error_m"] < 0.025              # 5 % of the 0.5 m radius
+    assert row["final_heading_error_rad"] < 0.01
+    assert row["peak_torque_Nm"] < 0.25 * tb.motor.stall_torque
+    assert row["peak_wheel_speed_rad_s"] < 1.1 * tb.motor.no_load_speed
+
+
+@pytest.mark.slow
+def test_every_estimator_tracks_the_sampled_noisy_circle():
+    """Table: max error over the last 10 s, mm (EKF 14.7 left out: two minutes)."""
+    measured = {"state": 3.23, "hgo": 16.9, "ehgo": 5.85, "sta": 23.2, "odometry": 52.2}
+    errors = {est: _row("circle", estimator=est)["max_error_m"] for est in measured}
+    for est, mm in measured.items():
+        assert errors[est] < 1.5e-3 * mm, est
+    # the extended HGO removes the disturbance's bias ε (h21/h22) Δ of the HGO
+    assert errors["ehgo"] < errors["hgo"] / 2
+    # the encoders' count noise (1.53 rad/s a count at 1 ms) makes odometry the worst
+    assert errors["odometry"] > max(errors[e] for e in ("hgo", "ehgo", "sta"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["hgo", "ehgo", "sta"])
+def test_the_recommended_discrete_form_is_the_continuous_observer_at_1ms(estimator):
+    """Table: the discrete forms within 20 % of the RK4-stepped continuous ones (STA 19.7 vs 23.2)."""
+    continuous = _row("circle", estimator=estimator)["max_error_m"]
+    discrete = _row("circle", estimator=estimator, discretization="auto")["max_error_m"]
+    assert discrete == pytest.approx(continuous, rel=0.2)
+
+
+@pytest.mark.slow
+def test_a_one_sample_delay_and_a_100hz_mocap_cost_the_hgo_little():
+    """Table: 16.9 mm; 17.1 with a 1 ms computation delay; 21.0 at 100 Hz with 10 ms latency."""
+    base = _row("circle", estimator="hgo")["max_error_m"]
+    delayed = _row("circle", estimator="hgo", delay=robot(BURGER).sample_time)["max_error_m"]
+    mocap = _row("circle", estimator="hgo", pose_rate=100, pose_latency=0.01)["max_error_m"]
+    assert base <= delayed < 1.1 * base
+    assert base < mocap < 1.5 * base
+
+
+@pytest.mark.slow
+def test_the_posture_under_noise_saturates_the_motors_but_stays_near_the_goal():
+    """Table: state feedback 3.6 mm and 0.15 N m; the observers at 1 mm noise reach the
+    1.4 N m stall torque and stay within 0.21 m (STA) of the goal over the last 10 s."""
+    tb = robot(BURGER)
+    state = _row("posture", estimator="state")
+    assert state["max_error_m"] < 0.006 and state["peak_torque_Nm"] < 0.2
+    for est in ("hgo", "ehgo", "sta", "odometry"):
+        row = _row("posture", estimator=est)
+        assert row["max_error_m"] < 0.3, est
+        assert row["peak_torque_Nm"] > 0.95 * tb.tau_max, est
+
+
+@pytest.mark.slow
+def test_the_hgo_posture_leaves_the_goal_at_a_tenth_of_a_millimetre_of_noise():
+    """Sweep table: at σ = 0.1 mm every seed ends metres away (the heading has converged, so
+    D = −k1 e1,1 → 0 and the position loop has no authority); at 1 mm and 10 µm none does."""
+    def final(noise, seed):
+        return _row("posture", estimator="hgo", noise=noise, seed=seed)["final_error_m"]
+
+    assert all(final(1e-4, seed) > 1.0 for seed in (0, 1))
+    assert all(final(noise, seed) < 0.2 for noise in (1e-5, 1e-3) for seed in (0, 1))
