@@ -14,7 +14,10 @@ feedback (no noise: it reads the true state), each observer in its
 continuous form stepped by RK4 and in its recommended discrete form
 (``discretization="auto"``), the EKF, odometry (pose sensor and 4096-count
 encoders) at 1 kHz and at a 100 Hz motion-capture rate with 10 ms latency,
-and the HGO with a one-sample computation delay.
+and the HGO with a one-sample computation delay. Two more tables on the
+posture with the HGO: the noise level σ swept over four seeds, and the
+posture law's δ (×1, ×10, ×100 the preset's) against σ (the Python call:
+the CLI takes no gains).
 
 Measures (``benchmarks/robot_runs.md`` and ``.csv``), all on the 1 ms output
 grid: the steady tracking error, the largest and RMS position error
@@ -31,6 +34,7 @@ import argparse
 import csv
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +63,7 @@ ROWS = (  # (label, settings beyond the preset's sampling and noise)
     ("odometry, pose 100 Hz + 10 ms", dict(estimator="odometry", **MOCAP)),
     ("hgo, pose 100 Hz + 10 ms", dict(estimator="hgo", **MOCAP)),
 )
-COLUMNS = ("reference", "run", "seed", "noise", "t_final", "max_error_m", "rms_error_m",
+COLUMNS = ("reference", "run", "seed", "noise", "delta", "t_final", "max_error_m", "rms_error_m",
            "final_error_m", "final_heading_error_rad", "rms_v_error", "rms_omega_error",
            "peak_torque_Nm", "peak_wheel_speed_rad_s", "status", "wall_s", "command")
 #: The posture's sensitivity to the noise level: σ [m and rad], seeds, and the
@@ -67,6 +71,10 @@ COLUMNS = ("reference", "run", "seed", "noise", "t_final", "max_error_m", "rms_e
 SWEEP_NOISE = (0.0, 1e-5, 1e-4, 3e-4, 1e-3, 3e-3)
 SWEEP_SEEDS = (0, 1, 2, 3)
 LEFT_GOAL = 0.5
+#: The posture law's damping δ of G = D/(D² + δ²) against the noise: the preset's, ×10, ×100.
+DELTA_SCALES = (1, 10, 100)
+DELTA_NOISE = (1e-4, 1e-3, 3e-3)
+DELTA_SEEDS = (0, 1)
 
 
 
@@ -81,7 +89,12 @@ def settings_of(run_settings: dict) -> dict:
 
 
 def command(reference: str, settings: dict, t_final=None) -> str:
-    """The ``nhcontrol simulate`` line of one run."""
+    """The ``nhcontrol simulate`` line of one run (the Python call where the CLI has no flag)."""
+    if "gains" in settings:  # the CLI takes no gains: the call itself
+        args = ", ".join(f"{k}={v!r}" for k, v in {**settings, "t_final": t_final}.items()
+                         if k != "gains" and v is not None)
+        return (f"nhcontrol.simulate({reference!r}, {args}, gains=replace(robot({BURGER!r})"
+                f".gains('posture'), delta={settings['gains'].delta:g}))")
     words = ["nhcontrol simulate", f"--reference {reference}"]
     words += [f"--{key.replace('_', '-')} {value:g}" if isinstance(value, float)
               else f"--{key.replace('_', '-')} {value}" for key, value in settings.items()]
@@ -165,6 +178,20 @@ def sweep_markdown(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def delta_markdown(rows) -> str:
+    """The δ sweep: per δ and σ, the final distances from the goal over the seeds."""
+    lines = [f"| δ | " + " | ".join(f"σ = {n * 1e3:g} mm: final ‖p‖ [mm]" for n in DELTA_NOISE)
+             + " |", "|---|" + "---|" * len(DELTA_NOISE)]
+    for scale in DELTA_SCALES:
+        delta = TB.gains("posture").delta * scale
+        cells = [", ".join(_cell(r.get("final_error_m", math.inf), 1e3) for r in rows
+                           if r["delta"] == delta and r["noise"] == n) for n in DELTA_NOISE]
+        lines.append(f"| {delta:g} | " + " | ".join(cells) + " |")
+    example = next(r for r in rows if r["delta"] == delta and r["noise"] == 1e-3 and r["seed"] == 0)
+    lines += ["", f"Call (seed 0, σ = 1 mm, δ × {DELTA_SCALES[-1]}): `{example['command']}`"]
+    return "\n".join(lines) + "\n"
+
+
 def _progress(row):
     print(f"{row['reference']:8s} {row['run']:40s} max {_cell(row.get('max_error_m'), 1e3):>8s} mm  "
           f"final {_cell(row.get('final_error_m'), 1e3):>8s} mm  {row['status'][:60]}  "
@@ -187,17 +214,33 @@ def main(argv=None):
             sweep.append(run("posture", f"hgo, σ = {noise:g}, seed {seed}",
                              dict(estimator="hgo", noise=noise, seed=seed), t_final))
             _progress(sweep[-1])
+    deltas = []
+    for scale in DELTA_SCALES:
+        gains = replace(TB.gains("posture"), delta=TB.gains("posture").delta * scale)
+        for noise in DELTA_NOISE:
+            for seed in DELTA_SEEDS:
+                deltas.append({**run("posture", f"hgo, δ = {gains.delta:g}, σ = {noise:g}, seed {seed}",
+                                     dict(estimator="hgo", noise=noise, seed=seed, gains=gains),
+                                     t_final), "delta": gains.delta})
+                _progress(deltas[-1])
+    gains = replace(TB.gains("posture"), delta=TB.gains("posture").delta * DELTA_SCALES[-1])
+    for label, run_settings in ROWS:  # the widest δ with every estimator at the preset's noise
+        if "pose_rate" not in run_settings and "delay" not in run_settings:
+            rows.append(run("posture", f"{label}, δ = {gains.delta:g}",
+                            dict(run_settings, gains=gains), t_final))
+            _progress(rows[-1])
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "robot_runs.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS)
         writer.writeheader()
-        writer.writerows({k: r.get(k, "") for k in COLUMNS} for r in rows + sweep)
+        writer.writerows({k: r.get(k, "") for k in COLUMNS} for r in rows + sweep + deltas)
     (args.out / "robot_runs.md").write_text(
         "# TurtleBot3 Burger: sampled, noisy runs with the motors\n\n"
         f"Command: `python benchmarks/robot_runs.py`. Sample time {TB.sample_time * 1e3:g} ms, "
         f"pose noise {TB.noise * 1e3:g} mm / {TB.noise * 1e3:g} mrad (seed 0), XL430-W250 motors; "
         f"errors over the last {STEADY_WINDOW:g} s of each run. Analysis: docs/robots.md.\n\n"
-        + markdown(rows) + "\n## The posture against the noise level (HGO)\n\n" + sweep_markdown(sweep))
+        + markdown(rows) + "\n## The posture against the noise level (HGO)\n\n" + sweep_markdown(sweep)
+        + "\n## The posture's δ against the noise (HGO)\n\n" + delta_markdown(deltas))
     print(f"wrote {args.out / 'robot_runs.md'} and robot_runs.csv")
 
 

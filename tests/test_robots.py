@@ -181,3 +181,19 @@ def test_the_hgo_posture_leaves_the_goal_at_a_tenth_of_a_millimetre_of_noise():
 
     assert all(final(1e-4, seed) > 1.0 for seed in (0, 1))
     assert all(final(noise, seed) < 0.2 for noise in (1e-5, 1e-3) for seed in (0, 1))
+
+
+@pytest.mark.slow
+def test_a_wider_posture_damping_removes_the_drift():
+    """δ table: the band of noise that drives the robot off moves with δ (×10: 1 mm leaves,
+    0.1 mm stays), and δ × 100 holds the goal at both levels, the torque back to 0.23 N m."""
+    base = robot(BURGER).gains("posture")
+
+    def row(scale, noise):
+        return _row("posture", estimator="hgo", noise=noise, gains=replace(base, delta=scale * base.delta))
+
+    assert row(10, 1e-3)["final_error_m"] > 1.0 > 0.05 > row(10, 1e-4)["final_error_m"]
+    for noise in (1e-4, 1e-3):
+        wide = row(100, noise)
+        assert wide["final_error_m"] < 0.02 and wide["max_error_m"] < 0.035
+        assert wide["peak_torque_Nm"] < 0.3
