@@ -197,3 +197,12 @@ def test_a_wider_posture_damping_removes_the_drift():
         wide = row(100, noise)
         assert wide["final_error_m"] < 0.02 and wide["max_error_m"] < 0.035
         assert wide["peak_torque_Nm"] < 0.3
+
+
+@pytest.mark.slow
+def test_with_the_wider_damping_the_ehgo_settles_the_posture_and_odometry_still_drives_off():
+    """δ × 100 rows at 1 mm: extended HGO 4.95 mm over the last 10 s; odometry ends 5.8 m away."""
+    tb = robot(BURGER)
+    gains = replace(tb.gains("posture"), delta=100 * tb.gains("posture").delta)
+    assert _row("posture", estimator="ehgo", gains=gains)["max_error_m"] < 0.0075
+    assert _row("posture", estimator="odometry", gains=gains)["final_error_m"] > 1.0
