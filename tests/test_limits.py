@@ -52,5 +52,5 @@ def test_a_sampled_run_keeps_to_its_wall_budget():
     import numpy as np
     setup = build("circle", estimator="hgo", sample_time=1e-3)
     with pytest.raises(SimulationError, match=r"wall-time budget of 0.3 s spent at t = [0-9.]+ s"):
-        run_loop(setup, np.arange(0, 30.005, 0.01), max_wall=0.3)
+        run_loop(setup, np.arange(0, 30.005, 0.01), method="LSODA", max_wall=0.3)
     assert "_rhs" not in vars(setup.loop)  # the watch is removed again

@@ -42,7 +42,9 @@ def sensor_loop(reference="circle", estimator="hgo", pose=None, counts=None, Ts=
     if pose is not None:
         blocks["sensor"] = pose_sensor(Ts, noise_std=spec.noise, seed=spec.seed,
                                        t_final=spec.t_final, pose0=spec.xhat0, **pose)
-    parts = [*blocks.values()] + ([wheel_angles(), encoders(counts, Ts)] if counts else [])
+    if counts:
+        blocks["others"] = [wheel_angles(), encoders(counts, Ts)]
+    parts = [b for v in blocks.values() for b in (v if isinstance(v, list) else [v])]
     parts = [sampled(b, Ts) for b in parts]
     provided = {s for b in parts for s in b.output_labels}
     outs = [s for s in LOOP_OUTPUTS if s in provided]
