@@ -179,6 +179,7 @@ def test_reproduce_merges_only_its_tables_and_only_keeps_the_other_group(tmp_pat
         rp.reproduce(out, only=[])
 
 
+@pytest.mark.slow  # two loop variants to compile, ~18 s
 def test_simulate_actuator_and_robot_flags(tmp_path):
     out = tmp_path / "lag"
     assert main(["simulate", "--actuator", "lag", "--actuator-param", "T=0.02",

@@ -175,6 +175,7 @@ def test_small_eps_without_torque_bound_diverges_with_a_clear_error():
     assert position_error(ok)[late(ok)].max() < 2.5e-3
 
 
+@pytest.mark.slow  # a sampled loop to compile, ~11 s; tests/test_fast_sampled.py -m slow covers it
 def test_sampled_and_fast_paths_run_it():
     samp = simulate("circle", estimator="ehgo", t_final=6, sample_time=1e-3)
     assert position_error(samp)[late(samp)].max() < 2.5e-3

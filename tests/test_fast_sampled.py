@@ -117,6 +117,7 @@ def test_bad_digital_settings_are_one_line_errors(kwargs, match):
         nhcontrol.resolve("circle", **kwargs)
 
 
+@pytest.mark.slow  # a Monte Carlo of a sampled loop, ~10 s
 def test_monte_carlo_runs_sampled_draws_compiled():
     """A sampled draw is the loop stepped with that draw's parameters."""
     res = nhcontrol.montecarlo(2, estimator="hgo", t_final=1.0, sample_time=1e-3,

@@ -395,6 +395,7 @@ def test_compiled_controller_reports_a_singular_beta(wmr_model):
         ctrl.output(0, [], inp, params=singular)
 
 
+@pytest.mark.slow  # LSODA on the derived loop, ~15 s
 def test_derived_wmr_hgo_loop_fast_equals_lsoda_and_the_hand_written_loop():
     from nhcontrol import run_loop
     t = np.linspace(0, 3, 301)

@@ -97,10 +97,16 @@ def user_blocks():
         registry.unregister(name)
 
 
-@pytest.mark.parametrize("kw", [dict(reference="ellipse", estimator="state"),
-                                dict(reference="circle", estimator="dirty"),
+_SLOW = pytest.mark.slow  # each compiles the user's blocks in memory (~10 s); kw2 has all three
+
+
+@pytest.mark.parametrize("kw", [pytest.param(dict(reference="ellipse", estimator="state"),
+                                             marks=_SLOW),
+                                pytest.param(dict(reference="circle", estimator="dirty"),
+                                             marks=_SLOW),
                                 dict(reference="ellipse", estimator="dirty", controller="smooth"),
-                                dict(reference="circle", estimator="hgo", controller="smooth")])
+                                pytest.param(dict(reference="circle", estimator="hgo",
+                                                  controller="smooth"), marks=_SLOW)])
 def test_users_blocks_run_compiled_and_agree_with_python_control(user_blocks, kw):
     setup = nhcontrol.build(**kw)
     t = np.arange(0.0, 1.5 + 1e-9, 0.01)  # through the observers' transient

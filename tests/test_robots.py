@@ -117,6 +117,7 @@ def _row(reference, **run_settings):
     return row
 
 
+@pytest.mark.slow  # the preset sampled with noise, ~10 s
 def test_the_sampled_noisy_circle_with_the_hgo_converges():
     """Table: 16.9 mm steady error (state feedback 3.2), v̂ within 0.05 m/s rms, 0.25 N m."""
     tb = robot(BURGER)

@@ -146,6 +146,7 @@ def test_tradeoff_options_need_the_flag(capsys, tmp_path):
     assert len(lines) == 1 and "--tradeoff-eps applies only with --tradeoff" in lines[0]
 
 
+@pytest.mark.slow  # a tiny sweep through the command, ~30 s cold; the API tests cover the rest
 def test_analyze_tradeoff_writes_its_files(tmp_path, capsys):
     out = tmp_path / "tr"
     assert main(["analyze", "--reference", "posture", "--tradeoff",
