@@ -180,7 +180,7 @@ def sweep_markdown(rows) -> str:
 
 def delta_markdown(rows) -> str:
     """The δ sweep: per δ and σ, the final distances from the goal over the seeds."""
-    lines = [f"| δ | " + " | ".join(f"σ = {n * 1e3:g} mm: final ‖p‖ [mm]" for n in DELTA_NOISE)
+    lines = ["| δ | " + " | ".join(f"σ = {n * 1e3:g} mm: final ‖p‖ [mm]" for n in DELTA_NOISE)
              + " |", "|---|" + "---|" * len(DELTA_NOISE)]
     for scale in DELTA_SCALES:
         delta = TB.gains("posture").delta * scale

@@ -57,6 +57,7 @@ import numpy as np
 
 from .fast import FastLoop, fast_loop, integrate, signals, step_samples
 from .metrics import metrics
+from .sampled import sample_grid
 from .response import versions
 from .exceptions import KernelError, SimulationError
 from .io import _fault_point, atomic_path, result_set
@@ -141,14 +142,13 @@ def _run_compiled(task, plant, params):
 
 def _run_sampled_draw(fl, task):
     """A sampled-data draw: its outputs on the metric times, status as :func:`integrate`'s."""
-    Ts, bound = fl.settings["dt"], task.tolerances[3]
-    steps = np.arange(0.0, task.timepts[-1] + 0.5 * Ts, Ts)
-    states, out, bad, _ = step_samples(fl, steps, bound, progress=False)
-    keep = np.searchsorted(steps, task.timepts - 0.5 * Ts)
+    steps, keep = sample_grid(task.timepts, fl.settings["dt"])
+    states, out, bad, _ = step_samples(fl, steps, task.tolerances[3], progress=False)
+    per_sample = 4 * fl.settings["substeps"]  # right-hand sides: RK4's four stages a substep
     if bad < 0:
-        return out[:, keep], 0, float(steps[-1]), 4 * steps.size
+        return out[:, keep], 0, float(steps[-1]), per_sample * steps.size
     status = 2 if np.all(np.isfinite(states[bad])) else 3  # beyond the box, or NaN
-    return out[:, keep], status, float(steps[bad]), 4 * bad
+    return out[:, keep], status, float(steps[bad]), per_sample * bad
 
 
 def _run_python_control(task, plant, params):

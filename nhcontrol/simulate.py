@@ -32,7 +32,7 @@ from .exceptions import KernelError, SimulationError
 from .fast import RunWatch, check_overrides, run_fast, run_fast_sampled
 from .loop import closed_loop
 from .registry import CONTROLLERS, ESTIMATORS
-from .sampled import sampled
+from .sampled import diverged_error, overflow_error, sample_grid, sampled, wall_spent_error
 from .spec import DEFAULT_SAMPLE_TIME, LoopSpec, initial_state, resolve
 from .response import closed_loop_response, describe_state
 
@@ -378,7 +378,7 @@ class _WallSpent(Exception):
 def _run_sampled(setup, timepts, bound, params=None, max_wall=None):
     """Step the sampled-data loop at its period; keep the samples on ``timepts``."""
     loop, Ts = setup.loop, setup.loop.dt
-    steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
+    steps, keep = sample_grid(timepts, Ts)
     watch, step = RunWatch(0.0, steps[-1], max_wall, None), loop._rhs
 
     def watched(t, x, u):
@@ -393,10 +393,9 @@ def _run_sampled(setup, timepts, bound, params=None, max_wall=None):
         try:
             resp = ct.input_output_response(loop, steps, 0, setup.x0, params=params)
         except ValueError as exc:  # a kernel refusing overflowed values mid-run
-            raise SimulationError(f"sampled-data run failed (the state overflowed): {exc}") from None
+            raise overflow_error(exc) from None
         except _WallSpent as spent:
-            raise SimulationError(f"wall-time budget of {max_wall:g} s spent at t = "
-                                  f"{spent.args[0]:.4g} s (sampled-data run)") from None
+            raise wall_spent_error(max_wall, spent.args[0]) from None
         finally:
             del loop._rhs
             watch.close()
@@ -404,9 +403,7 @@ def _run_sampled(setup, timepts, bound, params=None, max_wall=None):
         np.max(np.abs(resp.states[:2]), axis=0) > bound)
     if bad.any():
         k = int(np.argmax(bad))
-        raise SimulationError(f"run diverged at t = {steps[k]:.4g} s (NaN or position beyond "
-                              f"{bound:g} m); state {_describe(setup, resp.states[:, max(k - 1, 0)])}")
-    keep = np.searchsorted(steps, timepts - 0.5 * Ts)
+        raise diverged_error(steps[k], bound, loop.state_labels, resp.states[:, max(k - 1, 0)])
     resp = ct.TimeResponseData(steps[keep], resp.outputs[:, keep], resp.states[:, keep], None,
                                issiso=False, output_labels=resp.output_labels,
                                state_labels=resp.state_labels)

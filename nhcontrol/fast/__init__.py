@@ -31,6 +31,7 @@ from ..exceptions import KernelError, ParameterError, SimulationError
 from ..metrics import metrics
 from ..systems.wmr import PARAMETER_NAMES, wheel_to_body
 from ..response import closed_loop_response, describe_state
+from ..sampled import diverged_error, overflow_error, sample_grid, wall_spent_error
 from .bdf import STATUS, integrator
 from .compile import LoopModule, compile_loop, pack_parameters, substeps_of
 
@@ -371,21 +372,15 @@ def run_fast_sampled(setup, timepts, bound=1e3, params=None, max_wall=None):
     ``resp.params["method"]`` is ``"sampled-fast"``.
     """
     fl = fast_loop(setup, params)
-    Ts = fl.settings["dt"]
-    steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
+    steps, keep = sample_grid(timepts, fl.settings["dt"])
     try:
         states, out, bad, spent = step_samples(fl, steps, bound, max_wall)
     except (ValueError, ZeroDivisionError) as exc:  # a kernel refusing overflowed values
-        raise SimulationError(f"sampled-data run failed (the state overflowed): {exc}") from None
+        raise overflow_error(exc) from None
     if spent:
-        k = int(np.argmax(np.isnan(states[:, 0])))
-        raise SimulationError(f"wall-time budget of {max_wall:g} s spent at t = "
-                              f"{steps[k]:.4g} s (sampled-data run)")
+        raise wall_spent_error(max_wall, steps[int(np.argmax(np.isnan(states[:, 0])))])
     if bad >= 0:
-        raise SimulationError(f"run diverged at t = {steps[bad]:.4g} s (NaN or position beyond "
-                              f"{bound:g} m); state "
-                              f"{describe_state(fl.state_labels, states[max(bad - 1, 0)])}")
-    keep = np.searchsorted(steps, np.asarray(timepts, float) - 0.5 * Ts)
+        raise diverged_error(steps[bad], bound, fl.state_labels, states[max(bad - 1, 0)])
     resp = ct.TimeResponseData(steps[keep], out[:, keep], states[keep].T, None, issiso=False,
                                output_labels=list(fl.output_labels),
                                state_labels=list(fl.state_labels), return_x=True)
