@@ -57,9 +57,11 @@ def part_rhs(evals: int) -> dict:
     @njit
     def many(rhs, x, prm, n):  # the compiled rhs called from compiled code, as the solver does
         acc = 0.0
+        dx = np.empty(x.shape[0])
         for _ in range(n):
             x[0] += 1e-15
-            acc += rhs(0.0, x, prm)[0]
+            rhs(0.0, x, prm, dx)
+            acc += dx[0]
         return acc
 
     out = {}

@@ -72,7 +72,7 @@ class Problem:
     fl: object                    # nhcontrol.fast.FastLoop
     t_final: float
     rhs: Callable                 # f(t, x) -> dx, the compiled RHS behind one Python call
-    kernel: Callable              # the compiled rhs(t, x, prm) itself (for numbalsoda's cfunc)
+    kernel: Callable              # the compiled rhs(t, x, prm, dx) itself (numbalsoda's cfunc)
     prm: np.ndarray
 
     @property
@@ -91,8 +91,11 @@ def problem(name: str, t_final: float | None = None) -> Problem:
     # FastLoop.rhs makes a fresh parameter vector per call (about 20 µs here);
     # binding it once gives SciPy and CVODE the bare compiled call (SciPy's
     # finite-difference Jacobian passes strided columns: hence the copy)
-    return Problem(name, fl, float(setup.spec.t_final),
-                   lambda t, x: kernel(t, np.ascontiguousarray(x), prm), kernel, prm)
+    def rhs(t, x):
+        dx = np.empty(x.shape[0])
+        kernel(t, np.ascontiguousarray(x), prm, dx)
+        return dx
+    return Problem(name, fl, float(setup.spec.t_final), rhs, kernel, prm)
 
 
 # --------------------------------------------------------------------------- solvers
@@ -152,9 +155,7 @@ def _numbalsoda_rhs(p: Problem):
 
         @cfunc(lsoda_sig)
         def f(t, u, du, data):
-            dx = kernel(t, carray(u, (n,)), carray(data, (n_prm,)))
-            for i in range(n):
-                du[i] = dx[i]
+            kernel(t, carray(u, (n,)), carray(data, (n_prm,)), carray(du, (n,)))
         _CFUNCS[key] = f
     return _CFUNCS[key]
 

@@ -97,7 +97,9 @@ class FastLoop:
 
     def rhs(self, t, x) -> np.ndarray:
         """The loop's state derivative (compiled)."""
-        return self.module.module.rhs(float(t), np.ascontiguousarray(x, dtype=float), self.prm)
+        dx = np.empty(len(self.state_labels))
+        self.module.module.rhs(float(t), np.ascontiguousarray(x, dtype=float), self.prm, dx)
+        return dx
 
     def outputs(self, t, x) -> np.ndarray:
         """The loop's outputs (compiled), in the order of :attr:`output_labels`."""

@@ -1,7 +1,8 @@
 """A compiled port of SciPy's variable-order BDF that knows nothing of the problem.
 
 :func:`solve` takes the problem as two compiled functions of fixed
-signatures (numba first-class functions): ``rhs(t, y, prm) -> dy`` and
+signatures (numba first-class functions): ``rhs(t, y, prm, dy)`` (the
+derivative written into ``dy``: nothing is allocated per evaluation) and
 ``box(y) -> size`` (the size whose reaching ``bound`` ends the run, for a
 loop its position). So it is compiled once, cached with the package, and
 runs every loop (:mod:`nhcontrol.fast.compile`) and any ODE of that
@@ -22,13 +23,14 @@ from numba import njit
 from numba import types
 
 from .. import kernel as _kernel
+from .views import borrowed
 
 # nogil: a thread pool runs draws in parallel; error_model as in nhcontrol.kernel.
 _jit = njit(cache=_kernel.CACHE, nogil=True, error_model="numpy")
 
 _VEC = types.float64[::1]
-#: ``rhs(t, y, prm) -> dy`` of :func:`solve`.
-RHS_SIGNATURE = _VEC(types.float64, _VEC, _VEC)
+#: ``rhs(t, y, prm, dy)`` of :func:`solve`: the derivative at (t, y) into ``dy``.
+RHS_SIGNATURE = types.void(types.float64, _VEC, _VEC, _VEC)
 #: ``box(y) -> size`` of :func:`solve`.
 BOX_SIGNATURE = types.float64(_VEC)
 
@@ -160,22 +162,31 @@ def _lu_solve(lu, piv, x):
 
 
 @_jit
-def _column_difference(rhs, t, y, f, j, step, prm):
-    """f(y + step e_j) − f(y), its largest entry and that entry's scale (SciPy's test)."""
-    yj = y.copy()
-    yj[j] = y[j] + step
-    f_new = rhs(t, yj, prm)
-    df = f_new - f
-    k = np.argmax(np.abs(df))
-    return df, abs(df[k]), max(abs(f[k]), abs(f_new[k]))
+def _column_difference(rhs, t, yj, f, j, step, prm, f_new, df):
+    """f(y + step e_j) − f(y) into ``df``; its largest entry and that entry's scale (SciPy's test).
+
+    ``yj`` holds y and is restored; ``f_new`` is scratch.
+    """
+    y_j = yj[j]
+    yj[j] = y_j + step
+    rhs(t, yj, prm, f_new)
+    yj[j] = y_j
+    k = 0
+    for i in range(df.shape[0]):
+        df[i] = f_new[i] - f[i]
+        if abs(df[i]) > abs(df[k]):
+            k = i
+    return abs(df[k]), max(abs(f[k]), abs(f_new[k]))
 
 
 @_jit
-def _num_jac(rhs, t, y, f, threshold, factor, prm):
-    """Forward-difference Jacobian with SciPy's adaptive step ``factor`` (updated in place)."""
+def _num_jac(rhs, t, y, f, threshold, factor, prm, jac):
+    """Forward-difference Jacobian into ``jac``, with SciPy's adaptive step ``factor`` (updated
+    in place); returns the right-hand sides spent."""
     n = y.shape[0]
     y_scale = np.empty(n)
     h = np.empty(n)
+    yj, f_new, df, df_new = y.copy(), np.empty(n), np.empty(n), np.empty(n)
     for i in range(n):
         sign = 1.0 if f[i] >= 0 else -1.0
         y_scale[i] = sign * max(threshold, abs(y[i]))
@@ -183,30 +194,30 @@ def _num_jac(rhs, t, y, f, threshold, factor, prm):
         while h[i] == 0.0:
             factor[i] *= 10.0
             h[i] = (y[i] + factor[i] * y_scale[i]) - y[i]
-    jac = np.empty((n, n))
     nfev = 0
     for j in range(n):
-        df, max_diff, scale = _column_difference(rhs, t, y, f, j, h[j], prm)
+        max_diff, scale = _column_difference(rhs, t, yj, f, j, h[j], prm, f_new, df)
         nfev += 1
         if max_diff < _JAC_DIFF_REJECT * scale:
             # the difference drowned in round-off: retry with a larger step
             new_factor = 10.0 * factor[j]
             h_new = (y[j] + new_factor * y_scale[j]) - y[j]
-            df_new, max_new, scale_new = _column_difference(rhs, t, y, f, j, h_new, prm)
+            max_new, scale_new = _column_difference(rhs, t, yj, f, j, h_new, prm, f_new, df_new)
             nfev += 1
             if max_diff * scale_new < max_new * scale:
                 factor[j] = new_factor
                 h[j] = h_new
-                df = df_new
+                df[:] = df_new
                 max_diff = max_new
                 scale = scale_new
-        jac[:, j] = df / h[j]
+        for i in range(n):
+            jac[i, j] = df[i] / h[j]
         if max_diff < _JAC_DIFF_SMALL * scale:
             factor[j] *= 10.0
         elif max_diff > _JAC_DIFF_BIG * scale:
             factor[j] *= 0.1
         factor[j] = max(factor[j], _JAC_MIN_FACTOR)
-    return jac, nfev
+    return nfev
 
 
 @_jit
@@ -218,7 +229,8 @@ def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
     d1 = _rms(f0 / scale)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
-    f1 = rhs(t0 + h0, y0 + h0 * f0, prm)
+    f1 = np.empty(y0.shape[0])
+    rhs(t0 + h0, y0 + h0 * f0, prm, f1)
     d2 = _rms((f1 - f0) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -228,11 +240,11 @@ def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
 
 
 @_jit
-def _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale, tol, prm, y, d, dy):
+def _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale, tol, prm, y, d, dy, f):
     """Simplified Newton iteration of one BDF step (SciPy's solve_bdf_system).
 
     Writes the solution into ``y`` and its correction from the prediction into
-    ``d``; returns ``(converged, iterations)``.
+    ``d``; ``dy`` and ``f`` are scratch. Returns ``(converged, iterations)``.
     """
     n = y.shape[0]
     for i in range(n):
@@ -240,7 +252,7 @@ def _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale, tol, prm, y, d, dy):
         d[i] = 0.0
     dy_norm_old = -1.0
     for k in range(_NEWTON_MAXITER):
-        f = rhs(t_new, y, prm)
+        rhs(t_new, y, prm, f)
         if not _all_finite(f):
             return False, k + 1
         for i in range(n):
@@ -331,10 +343,12 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     counts = np.zeros(4, np.int64)
     t = t_out[0]
     y = y0.copy()
-    f = rhs(t, y, prm)
+    f = np.empty(n)
+    rhs(t, y, prm, f)
     jac_factor = np.full(n, _EPS ** 0.5)
     h_abs = _initial_step(rhs, t, y, f, t_out[-1], max_step, rtol, atol, prm)
-    J, nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm)
+    J = np.empty((n, n))
+    nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm, J)
     counts[0] += 2 + nf  # f, the initial-step probe, the Jacobian's
     counts[1] += 1
     D = np.zeros((_MAX_ORDER + 3, n))
@@ -354,7 +368,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     Parameters
     ----------
     rhs, box : compiled functions
-        ``rhs(t, y, prm) -> dy`` (:data:`RHS_SIGNATURE`) and ``box(y) -> size``
+        ``rhs(t, y, prm, dy)`` (:data:`RHS_SIGNATURE`) and ``box(y) -> size``
         (:data:`BOX_SIGNATURE`), typically a compiled loop's.
     prm : array
         Passed to ``rhs``.
@@ -389,8 +403,11 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     t, h_abs, newton_tol = real[0], real[1], real[2]
     order, n_equal_steps, have_lu, i_out = ints[0], ints[1], ints[2] != 0, ints[3]
     y_predict, psi, scale = np.empty(n), np.empty(n), np.empty(n)
-    y_new, d, dy = np.empty(n), np.empty(n), np.empty(n)
+    y_new, d, dy, f = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     w = np.empty((4, _MAX_ORDER + 1, _MAX_ORDER + 1))
+    # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
+    # their rows and views count no references
+    states, D, J, lu, piv = borrowed(states), borrowed(D), borrowed(J), borrowed(lu), borrowed(piv)
     chunk_end = counts[0] + chunk_nfev
     status = 0
     while i_out < n_out:
@@ -436,14 +453,13 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                     counts[2] += 1
                     have_lu = True
                 converged, n_iter = _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale,
-                                            newton_tol, prm, y_new, d, dy)
+                                            newton_tol, prm, y_new, d, dy, f)
                 counts[0] += n_iter
                 if not converged:
                     if current_jac:
                         break
-                    f_pred = rhs(t_new, y_predict, prm)
-                    J_new, nf = _num_jac(rhs, t_new, y_predict, f_pred, atol, jac_factor, prm)
-                    J[:, :] = J_new
+                    rhs(t_new, y_predict, prm, f)
+                    nf = _num_jac(rhs, t_new, y_predict, f, atol, jac_factor, prm, J)
                     counts[0] += 1 + nf
                     counts[1] += 1
                     have_lu = False
