@@ -59,11 +59,6 @@ _JAC_MIN_FACTOR = 1e3 * _EPS
 # count, and together they cost more than the closed loop itself.
 
 @_jit
-def _rms(x):
-    return math.sqrt(np.sum(x * x) / x.shape[0])
-
-
-@_jit
 def _rms_ratio(a, scale, k):
     """RMS norm of ``k * a / scale`` without temporaries."""
     acc = 0.0
@@ -207,7 +202,7 @@ def _num_jac(rhs, t, y, f, threshold, factor, prm, jac):
             if max_diff * scale_new < max_new * scale:
                 factor[j] = new_factor
                 h[j] = h_new
-                df[:] = df_new
+                df, df_new = df_new, df
                 max_diff = max_new
                 scale = scale_new
         for i in range(n):
@@ -223,15 +218,21 @@ def _num_jac(rhs, t, y, f, threshold, factor, prm, jac):
 @_jit
 def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
     """Hairer, Norsett & Wanner's starting step (SciPy's select_initial_step, order 1)."""
+    n = y0.shape[0]
     interval = abs(t_bound - t0)
-    scale = atol + np.abs(y0) * rtol
-    d0 = _rms(y0 / scale)
-    d1 = _rms(f0 / scale)
+    scale, y1, f1 = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        scale[i] = atol + abs(y0[i]) * rtol
+    d0 = _rms_ratio(y0, scale, 1.0)
+    d1 = _rms_ratio(f0, scale, 1.0)
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
-    f1 = np.empty(y0.shape[0])
-    rhs(t0 + h0, y0 + h0 * f0, prm, f1)
-    d2 = _rms((f1 - f0) / scale) / h0
+    for i in range(n):
+        y1[i] = y0[i] + h0 * f0[i]
+    rhs(t0 + h0, y1, prm, f1)
+    for i in range(n):
+        f1[i] -= f0[i]
+    d2 = _rms_ratio(f1, scale, 1.0) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
@@ -339,7 +340,8 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     """
     n = y0.shape[0]
     states = np.full((t_out.shape[0], n), np.nan)
-    states[0] = y0
+    for i in range(n):
+        states[0, i] = y0[i]
     counts = np.zeros(4, np.int64)
     t = t_out[0]
     y = y0.copy()
@@ -352,8 +354,9 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     counts[0] += 2 + nf  # f, the initial-step probe, the Jacobian's
     counts[1] += 1
     D = np.zeros((_MAX_ORDER + 3, n))
-    D[0] = y
-    D[1] = f * h_abs
+    for i in range(n):
+        D[0, i] = y[i]
+        D[1, i] = f[i] * h_abs
     real = np.array([t, h_abs, max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))])
     ints = np.array([1, 0, 0, 1], np.int64)
     return states, counts, real, ints, D, J, np.empty((n, n)), np.zeros(n, np.int64), \
@@ -487,7 +490,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
         counts[3] += 1
         n_equal_steps += 1
         t = t_new
-        y[:] = y_new
+        for i in range(n):
+            y[i] = y_new[i]
         _update_differences(D, order, d)
         if n_equal_steps >= order + 1:
             order, best = _order_change(D, order, error_norm, scale)
