@@ -323,7 +323,8 @@ class _CompileNotice(event.Listener):
 
     def on_start(self, ev):
         func = getattr(ev.data.get("dispatcher"), "py_func", None)
-        if getattr(func, "__module__", "").startswith("nhcontrol"):  # and its loop modules
+        # (a jitclass's property functions have __module__ None)
+        if (getattr(func, "__module__", None) or "").startswith("nhcontrol"):  # + loop modules
             announce_compile()
 
     def on_end(self, ev):

@@ -39,6 +39,9 @@ STATUS = {0: "ok", 1: "step size too small", 2: "position left the box", 3: "NaN
           4: "work budget spent", 5: "wall-time budget spent"}
 
 _MAX_ORDER = 5
+#: Rows of advance's scratch for vectors (y_predict, psi, scale, y_new, d, dy, f),
+#: followed by the rescaled differences of _change_d.
+_SCRATCH_ROWS = 7
 _NEWTON_MAXITER = 4
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
@@ -90,33 +93,49 @@ def _compute_r(order, factor, m):
             m[i, j] *= m[i - 1, j]
 
 
+def _unit_r():
+    """U = R(order, 1) for each order: the same every time, so computed once."""
+    u = np.zeros((_MAX_ORDER + 1, _MAX_ORDER + 1, _MAX_ORDER + 1))
+    for order in range(_MAX_ORDER + 1):
+        _compute_r.py_func(order, 1.0, u[order])
+    return u
+
+
+_U = _unit_r()
+
+
 @_jit
-def _change_d(D, order, factor, w):
+def _change_d(D, order, factor, w, new):
     """Rescale the differences in place to a step ``factor`` times as long.
 
     ``D[:order+1] = (R U)^T D[:order+1]``, as loops: numba's ``@`` calls
     BLAS, which costs seconds of compile time and a call per 6 x 6 product.
-    ``w`` is scratch of shape (4, 6, 6) (no allocation: this runs every
-    few steps).
+    The innermost loops run along rows, over independent sums (each sum adds
+    its terms in the order of the textbook product, so the result is the
+    same to the bit); ``w`` (2, 6, 6) and ``new`` (6, n) are scratch.
     """
-    r, u, ru, col = w[0], w[1], w[2], w[3, 0]
+    r, ru, u = w[0], w[1], _U[order]
     _compute_r(order, factor, r)
-    _compute_r(order, 1.0, u)
     k = order + 1
     for i in range(k):
         for j in range(k):
-            acc = 0.0
-            for m in range(k):
-                acc += r[i, m] * u[m, j]
-            ru[i, j] = acc
-    for c in range(D.shape[1]):
+            ru[i, j] = 0.0
+        for m in range(k):
+            c = r[i, m]
+            for j in range(k):
+                ru[i, j] += c * u[m, j]
+    n = D.shape[1]
+    for j in range(k):
+        for c in range(n):
+            new[j, c] = 0.0
+    for i in range(k):
         for j in range(k):
-            acc = 0.0
-            for i in range(k):
-                acc += ru[i, j] * D[i, c]
-            col[j] = acc
-        for j in range(k):
-            D[j, c] = col[j]
+            coef = ru[i, j]
+            for c in range(n):
+                new[j, c] += coef * D[i, c]
+    for j in range(k):
+        for c in range(n):
+            D[j, c] = new[j, c]
 
 
 @_jit
@@ -147,8 +166,8 @@ def _lu_solve(lu, piv, x):
         p = piv[k]
         if p != k:
             x[k], x[p] = x[p], x[k]
-    for i in range(n):
-        for j in range(i):
+    for j in range(n):  # by columns: independent updates, each x[i] in the same order
+        for i in range(j + 1, n):
             x[i] -= lu[i, j] * x[j]
     for i in range(n - 1, -1, -1):
         for j in range(i + 1, n):
@@ -289,24 +308,29 @@ def _dense(t, t_step, h, order, D, out):
 @_jit
 def _predict(D, order, rtol, atol, y_predict, psi, scale):
     """Predicted state, the ``psi`` term of the BDF equation and the error scale."""
-    for i in range(D.shape[1]):
-        yp = D[0, i]
-        ps = 0.0
-        for j in range(1, order + 1):
-            yp += D[j, i]
-            ps += D[j, i] * _GAMMA[j]
-        y_predict[i] = yp
-        psi[i] = ps / _ALPHA[order]
-        scale[i] = atol + rtol * abs(yp)
+    n = D.shape[1]
+    for i in range(n):
+        y_predict[i] = D[0, i]
+        psi[i] = 0.0
+    for j in range(1, order + 1):  # along rows: the sums are independent
+        g = _GAMMA[j]
+        for i in range(n):
+            y_predict[i] += D[j, i]
+            psi[i] += D[j, i] * g
+    for i in range(n):
+        psi[i] = psi[i] / _ALPHA[order]
+        scale[i] = atol + rtol * abs(y_predict[i])
 
 
 @_jit
 def _update_differences(D, order, d):
     """D^{j+1} y_n = D^j y_n - D^j y_{n-1}, with d = D^{k+1} y_n (SciPy's update)."""
-    for i in range(D.shape[1]):
+    n = D.shape[1]
+    for i in range(n):
         D[order + 2, i] = d[i] - D[order + 1, i]
         D[order + 1, i] = d[i]
-        for j in range(order, -1, -1):
+    for j in range(order, -1, -1):  # along rows
+        for i in range(n):
             D[j, i] += D[j + 1, i]
 
 
@@ -333,8 +357,9 @@ def _order_change(D, order, error_norm, scale):
 def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     """The work arrays of a run at ``t_out[0]`` (first step size, first Jacobian).
 
-    Returns ``(states, counts, real, ints, D, J, lu, piv, jac_factor, y)``:
-    everything :func:`advance` needs to go on, so a run can stop and resume
+    Returns ``(states, counts, real, ints, D, J, lu, piv, jac_factor, y,
+    scratch, w)``: everything :func:`advance` needs to go on (it allocates
+    nothing), so a run can stop and resume
     anywhere with the same arithmetic (``real = [t, h_abs, newton_tol]``,
     ``ints = [order, n_equal_steps, have_lu, i_out]``).
     """
@@ -359,13 +384,14 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
         D[1, i] = f[i] * h_abs
     real = np.array([t, h_abs, max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))])
     ints = np.array([1, 0, 0, 1], np.int64)
+    scratch = np.empty((_SCRATCH_ROWS + _MAX_ORDER + 1, n))
     return states, counts, real, ints, D, J, np.empty((n, n)), np.zeros(n, np.int64), \
-        jac_factor, y
+        jac_factor, y, scratch, np.empty((2, _MAX_ORDER + 1, _MAX_ORDER + 1))
 
 
 @_jit
 def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_nfev,
-            states, counts, real, ints, D, J, lu, piv, jac_factor, y):
+            states, counts, real, ints, D, J, lu, piv, jac_factor, y, scratch, w):
     """Integrate on from the work arrays of :func:`start` for about ``chunk_nfev`` right-hand sides.
 
     Parameters
@@ -390,7 +416,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
         Return (status -1) once this many more are spent, to be called again
         with the same arrays: the caller gets control back (Ctrl-C, a wall
         budget, progress) without changing a bit of the result.
-    states, counts, real, ints, D, J, lu, piv, jac_factor, y : arrays
+    states, counts, real, ints, D, J, lu, piv, jac_factor, y, scratch, w : arrays
         From :func:`start`, updated in place. ``states`` rows past the
         stopping time stay NaN; ``counts``: right-hand sides, Jacobians, LU
         factorizations, steps.
@@ -400,17 +426,20 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     int
         -1: not done yet; else a key of :data:`STATUS` (0: reached ``t_out[-1]``).
     """
+    # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
+    # their rows and views count no references
+    states, counts, real, ints = borrowed(states), borrowed(counts), borrowed(real), borrowed(ints)
+    D, J, lu, piv = borrowed(D), borrowed(J), borrowed(lu), borrowed(piv)
+    jac_factor, y, scratch, w = borrowed(jac_factor), borrowed(y), borrowed(scratch), borrowed(w)
+    prm, t_out = borrowed(prm), borrowed(t_out)
+    y_predict, psi, scale, y_new, d, dy, f = (scratch[0], scratch[1], scratch[2], scratch[3],
+                                              scratch[4], scratch[5], scratch[6])
+    new_d = scratch[_SCRATCH_ROWS:]
     n = y.shape[0]
     n_out = t_out.shape[0]
     t_bound = t_out[-1]
     t, h_abs, newton_tol = real[0], real[1], real[2]
     order, n_equal_steps, have_lu, i_out = ints[0], ints[1], ints[2] != 0, ints[3]
-    y_predict, psi, scale = np.empty(n), np.empty(n), np.empty(n)
-    y_new, d, dy, f = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    w = np.empty((4, _MAX_ORDER + 1, _MAX_ORDER + 1))
-    # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
-    # their rows and views count no references
-    states, D, J, lu, piv = borrowed(states), borrowed(D), borrowed(J), borrowed(lu), borrowed(piv)
     chunk_end = counts[0] + chunk_nfev
     status = 0
     while i_out < n_out:
@@ -422,11 +451,11 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         if h_abs > max_step:
-            _change_d(D, order, max_step / h_abs, w)
+            _change_d(D, order, max_step / h_abs, w, new_d)
             h_abs = max_step
             n_equal_steps = 0
         elif h_abs < min_step:
-            _change_d(D, order, min_step / h_abs, w)
+            _change_d(D, order, min_step / h_abs, w, new_d)
             h_abs = min_step
             n_equal_steps = 0
         current_jac = False
@@ -438,7 +467,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             t_new = t + h_abs
             if t_new - t_bound > 0:
                 t_new = t_bound
-                _change_d(D, order, abs(t_new - t) / h_abs, w)
+                _change_d(D, order, abs(t_new - t) / h_abs, w, new_d)
                 n_equal_steps = 0
                 have_lu = False
             h = t_new - t
@@ -469,7 +498,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                     current_jac = True
             if not converged:
                 h_abs *= 0.5
-                _change_d(D, order, 0.5, w)
+                _change_d(D, order, 0.5, w, new_d)
                 n_equal_steps = 0
                 have_lu = False
                 continue
@@ -481,7 +510,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                 break
             factor = max(_MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
             h_abs *= factor
-            _change_d(D, order, factor, w)
+            _change_d(D, order, factor, w, new_d)
             n_equal_steps = 0
         if too_small:
             status = 1
@@ -497,7 +526,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             order, best = _order_change(D, order, error_norm, scale)
             factor = min(_MAX_FACTOR, safety * best)
             h_abs *= factor
-            _change_d(D, order, factor, w)
+            _change_d(D, order, factor, w, new_d)
             n_equal_steps = 0
             have_lu = False
 
@@ -522,7 +551,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
 CHUNK_NFEV = 20_000
 
 _WORK = (types.float64[:, ::1], types.int64[::1], _VEC, types.int64[::1], types.float64[:, ::1],
-         types.float64[:, ::1], types.float64[:, ::1], types.int64[::1], _VEC, _VEC)
+         types.float64[:, ::1], types.float64[:, ::1], types.int64[::1], _VEC, _VEC,
+         types.float64[:, ::1], types.float64[:, :, ::1])
 _RHS, _BOX = types.FunctionType(RHS_SIGNATURE), types.FunctionType(BOX_SIGNATURE)
 #: ``start(rhs, prm, y0, t_out, rtol, atol, max_step)``.
 START_SIGNATURE = types.Tuple(_WORK)(_RHS, _VEC, _VEC, _VEC, types.float64, types.float64,
