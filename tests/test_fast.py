@@ -137,3 +137,48 @@ def test_a_closed_loop_response_plots_and_converts_like_python_controls():
         resp.plot(signals=["speed"])
     df = resp.to_pandas()
     assert {"time", "x", "x_hat", "tau_r"} <= set(df.columns) and len(df) == resp.time.size
+
+
+def _allocations(fn):
+    """numba's allocations (NRT MemInfo objects) made while ``fn()`` runs."""
+    from numba.core.runtime import _nrt_python as nrt
+
+    was = nrt.memsys_stats_enabled()
+    nrt.memsys_enable_stats()
+    try:
+        before = nrt.memsys_get_stats_mi_alloc()
+        fn()
+        return nrt.memsys_get_stats_mi_alloc() - before
+    finally:
+        if not was:
+            nrt.memsys_disable_stats()
+
+
+def test_the_right_hand_side_and_the_integrators_step_allocate_nothing():
+    """The hot paths of a run make no numba allocation: 1 or 400 right-hand sides, a run of
+    20 or of 200 steps allocate the same (the arrays passed in from Python, nothing more)."""
+    from numba import njit
+
+    from nhcontrol.fast import bdf
+
+    @njit
+    def evaluate(rhs, x, prm, dx, n):
+        for k in range(n):
+            rhs(0.01 * k, x, prm, dx)
+
+    fl = fast.fast_loop(build("circle", estimator="hgo", t_final=2.0))
+    m, prm = fl.module.module, fl.prm
+    x, dx = fl.x0.copy(), np.empty(fl.x0.size)
+    evaluate(m.rhs, x, prm, dx, 1)
+    assert (_allocations(lambda: evaluate(m.rhs, x, prm, dx, 400))
+            == _allocations(lambda: evaluate(m.rhs, x, prm, dx, 1)))
+
+    def run(t_final):
+        t = np.arange(0.0, t_final + 0.005, 0.01)
+        work = bdf.start(m.rhs, prm, fl.x0.copy(), t, 1e-6, 1e-8, 0.01)
+        allocated = _allocations(lambda: bdf.advance(m.rhs, m.box, prm, t, 1e-6, 1e-8, 0.01,
+                                                     1e3, 10**9, 10**9, *work))
+        return allocated, work[1][3]
+
+    (short, steps_short), (long, steps_long) = run(0.2), run(2.0)
+    assert steps_long > steps_short + 250 and short == long

@@ -39,9 +39,10 @@ STATUS = {0: "ok", 1: "step size too small", 2: "position left the box", 3: "NaN
           4: "work budget spent", 5: "wall-time budget spent"}
 
 _MAX_ORDER = 5
-#: Rows of advance's scratch for vectors (y_predict, psi, scale, y_new, d, dy, f),
-#: followed by the rescaled differences of _change_d.
+#: Rows of advance's scratch: vectors (y_predict, psi, scale, y_new, d, dy, f), then
+#: the Jacobian's work (_JAC_ROWS), then the rescaled differences of _change_d.
 _SCRATCH_ROWS = 7
+_JAC_ROWS = 6
 _NEWTON_MAXITER = 4
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
@@ -194,13 +195,13 @@ def _column_difference(rhs, t, yj, f, j, step, prm, f_new, df):
 
 
 @_jit
-def _num_jac(rhs, t, y, f, threshold, factor, prm, jac):
+def _num_jac(rhs, t, y, f, threshold, factor, prm, jac, work):
     """Forward-difference Jacobian into ``jac``, with SciPy's adaptive step ``factor`` (updated
-    in place); returns the right-hand sides spent."""
+    in place); returns the right-hand sides spent. ``work``: scratch (_JAC_ROWS, n)."""
     n = y.shape[0]
-    y_scale = np.empty(n)
-    h = np.empty(n)
-    yj, f_new, df, df_new = y.copy(), np.empty(n), np.empty(n), np.empty(n)
+    y_scale, h, yj, f_new, df, df_new = work[0], work[1], work[2], work[3], work[4], work[5]
+    for i in range(n):
+        yj[i] = y[i]
     for i in range(n):
         sign = 1.0 if f[i] >= 0 else -1.0
         y_scale[i] = sign * max(threshold, abs(y[i]))
@@ -375,7 +376,9 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     jac_factor = np.full(n, _EPS ** 0.5)
     h_abs = _initial_step(rhs, t, y, f, t_out[-1], max_step, rtol, atol, prm)
     J = np.empty((n, n))
-    nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm, J)
+    scratch = np.empty((_SCRATCH_ROWS + _JAC_ROWS + _MAX_ORDER + 1, n))
+    jac_work = scratch[_SCRATCH_ROWS:_SCRATCH_ROWS + _JAC_ROWS]
+    nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm, J, jac_work)
     counts[0] += 2 + nf  # f, the initial-step probe, the Jacobian's
     counts[1] += 1
     D = np.zeros((_MAX_ORDER + 3, n))
@@ -384,7 +387,6 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
         D[1, i] = f[i] * h_abs
     real = np.array([t, h_abs, max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))])
     ints = np.array([1, 0, 0, 1], np.int64)
-    scratch = np.empty((_SCRATCH_ROWS + _MAX_ORDER + 1, n))
     return states, counts, real, ints, D, J, np.empty((n, n)), np.zeros(n, np.int64), \
         jac_factor, y, scratch, np.empty((2, _MAX_ORDER + 1, _MAX_ORDER + 1))
 
@@ -434,7 +436,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     prm, t_out = borrowed(prm), borrowed(t_out)
     y_predict, psi, scale, y_new, d, dy, f = (scratch[0], scratch[1], scratch[2], scratch[3],
                                               scratch[4], scratch[5], scratch[6])
-    new_d = scratch[_SCRATCH_ROWS:]
+    jac_work = scratch[_SCRATCH_ROWS:_SCRATCH_ROWS + _JAC_ROWS]
+    new_d = scratch[_SCRATCH_ROWS + _JAC_ROWS:]
     n = y.shape[0]
     n_out = t_out.shape[0]
     t_bound = t_out[-1]
@@ -491,7 +494,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                     if current_jac:
                         break
                     rhs(t_new, y_predict, prm, f)
-                    nf = _num_jac(rhs, t_new, y_predict, f, atol, jac_factor, prm, J)
+                    nf = _num_jac(rhs, t_new, y_predict, f, atol, jac_factor, prm, J,
+                                  jac_work)
                     counts[0] += 1 + nf
                     counts[1] += 1
                     have_lu = False
