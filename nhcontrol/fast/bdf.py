@@ -16,9 +16,12 @@ python-control path. Why BDF: ``docs/performance.md``.
 """
 
 import math
+import weakref
 
 import numpy as np
 from numba import njit
+from numba.core.dispatcher import Dispatcher
+from numba.core.types import CompileResultWAP
 
 from numba import types
 
@@ -597,6 +600,7 @@ def solve(rhs, box, prm, y0, t_out, rtol, atol, max_step, bound, max_nfev, betwe
     """
     _compile()
     chunk_nfev = CHUNK_NFEV if chunk_nfev is None else chunk_nfev
+    rhs, box = _pointer(rhs, RHS_SIGNATURE), _pointer(box, BOX_SIGNATURE)
     work = start(rhs, prm, y0, t_out, rtol, atol, max_step)
     while True:
         status = advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev,
@@ -608,6 +612,23 @@ def solve(rhs, box, prm, y0, t_out, rtol, atol, max_step, bound, max_nfev, betwe
             break
     states, counts, real = work[0], work[1], work[2]
     return states, status, float(real[0]), counts
+
+
+_POINTERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _pointer(fn, signature):
+    """``fn`` as numba's first-class function with its address looked up once.
+
+    numba looks a dispatcher's address up again on every call that passes it
+    (about 0.15 ms each, three per run: 1 ms of a 13 ms run).
+    """
+    if not isinstance(fn, Dispatcher):
+        return fn
+    wap = _POINTERS.get(fn)
+    if wap is None:
+        wap = _POINTERS[fn] = CompileResultWAP(fn.get_compile_result(signature))
+    return wap
 
 
 def _compile() -> None:
