@@ -37,12 +37,18 @@ def _peak_mib() -> float:
 
 
 def _cpu_median(fn, repeats: int) -> float:
-    """Median CPU time of ``fn()`` [s]: CPU, not wall, so a shared machine's waits do not count."""
+    """Median CPU time of ``fn()`` in the calling thread [s].
+
+    The thread's, not the process's: a shared machine's waits do not count,
+    and neither do other threads (OpenBLAS's pool spins for a while after
+    python-control's linear algebra, which made the process's CPU time
+    exceed the wall time of a run).
+    """
     times = []
     for _ in range(repeats):
-        start = time.process_time()
+        start = time.thread_time()
         fn()
-        times.append(time.process_time() - start)
+        times.append(time.thread_time() - start)
     return _median(times)
 
 
@@ -242,7 +248,8 @@ def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None
         f"rtol {TOL['rtol']:g}, atol {TOL['atol']:g}, max_step {TOL['max_step']:g}. "
         f"Machine: {os.cpu_count()} cores ({platform.processor() or platform.machine()}), "
         f"shared; load average {load:.1f} at the end. Times are medians of CPU time "
-        f"(`time.process_time`: a shared machine's waits do not count) unless marked wall. "
+        f"of the calling thread (`time.thread_time`: a shared machine's waits and other "
+        f"threads do not count) unless marked wall. "
         f"Produced by `python benchmarks/bench.py{' --quick' if quick else ''}`.",
         "",
         "| measurement | value |",
