@@ -156,7 +156,8 @@ def _allocations(fn):
 
 def test_the_right_hand_side_and_the_integrators_step_allocate_nothing():
     """The hot paths of a run make no numba allocation: 1 or 400 right-hand sides, a run of
-    20 or of 200 steps allocate the same (the arrays passed in from Python, nothing more)."""
+    0.2 s or of 2 s (some 300 steps more) allocate the same (the arrays passed in from Python,
+    nothing more)."""
     from numba import njit
 
     from nhcontrol.fast import bdf

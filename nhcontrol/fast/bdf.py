@@ -125,9 +125,9 @@ def _change_d(D, order, factor, w, new):
         for j in range(k):
             ru[i, j] = 0.0
         for m in range(k):
-            c = r[i, m]
+            r_im = r[i, m]
             for j in range(k):
-                ru[i, j] += c * u[m, j]
+                ru[i, j] += r_im * u[m, j]
     n = D.shape[1]
     for j in range(k):
         for c in range(n):
@@ -621,7 +621,7 @@ def _pointer(fn, signature):
     """``fn`` as numba's first-class function with its address looked up once.
 
     numba looks a dispatcher's address up again on every call that passes it
-    (about 0.15 ms each, three per run: 1 ms of a 13 ms run).
+    (three per run; a 1 ms run took 1.35 ms with the lookups, 0.86 ms without).
     """
     if not isinstance(fn, Dispatcher):
         return fn

@@ -417,8 +417,9 @@ def _module(modname: str, text: str, kernels: dict, cacheable: bool) -> LoopModu
 def compile_ode(fun) -> LoopModule:
     """``fun(t, y, prm) -> dy`` (a numba function) as a module the integrator runs.
 
-    The module's ``rhs(t, y, prm, dy)`` (``fun``'s result copied into ``dy``) and ``box`` (no box: ``bound`` is never reached)
-    go to :func:`nhcontrol.fast.bdf.solve`. For tests and benchmarks of the
+    The module's ``rhs(t, y, prm, dy)`` (``fun``'s result copied into ``dy``)
+    and ``box`` (no box: ``bound`` is never reached) go to
+    :func:`nhcontrol.fast.bdf.solve`. For tests and benchmarks of the
     integrator on its own.
     """
     where = _importable(fun)

@@ -3,8 +3,9 @@
 numba counts references to every array it holds: each slice ``y[0:5]``, row
 ``D[k]`` or argument stored in a variable increments and later decrements
 its owner's count with a locked (atomic) instruction. In the closed loop's
-right-hand side and the integrator's step these counts cost more than the
-arithmetic (about a third of a run, measured with ``perf``). A *borrowed*
+right-hand side and the integrator's step these counts took 14 % of a
+profile of the output-feedback circle (``benchmarks/perf_profile.py``), 4 %
+once the arrays were borrowed. A *borrowed*
 array is the same array with no owner (``meminfo`` NULL): numba's reference
 counting skips it, and so it skips every slice and row taken from it.
 
