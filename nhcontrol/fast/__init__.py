@@ -180,7 +180,7 @@ def integrate(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=
         Key of :data:`STATUS` (0: reached ``timepts[-1]``).
     t_stop : float
     counts : int array (4,)
-        Right-hand sides, Jacobians, LU factorizations, steps.
+        Right-hand sides, Jacobians, Newton-matrix inversions, steps.
     """
     t = np.array(timepts, dtype=float)  # a private copy (see FastLoop.prm)
     if t.ndim != 1 or t.size < 2 or not np.all(np.diff(t) > 0):
@@ -302,7 +302,7 @@ def run_fast(setup, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3, par
     control.TimeResponseData
         As python-control's, plus ``v`` and ``omega``; ``resp.params`` also
         holds ``method="fast"`` and ``fast_counts`` (right-hand sides,
-        Jacobians, LU factorizations, steps).
+        Jacobians, Newton-matrix inversions, steps).
 
     Raises
     ------

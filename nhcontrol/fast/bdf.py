@@ -143,8 +143,14 @@ def _change_d(D, order, factor, w, new):
 
 
 @_jit
-def _lu_factor(a, piv):
-    """LU with partial pivoting of ``a`` in place; pivot rows into ``piv``."""
+def _invert(a, piv):
+    """Invert ``a`` in place: Gauss-Jordan with partial pivoting (``piv``: scratch).
+
+    The Newton matrix changes a few hundred times a run and is solved with
+    thousands of times: as its inverse each solve is ten independent dot
+    products, where LU's substitutions are one chain of dependent
+    subtractions and divisions (three to four times the latency at n = 10).
+    """
     n = a.shape[0]
     for k in range(n):
         p = k
@@ -155,28 +161,21 @@ def _lu_factor(a, piv):
         if p != k:
             for j in range(n):
                 a[k, j], a[p, j] = a[p, j], a[k, j]
-        if a[k, k] != 0.0:
-            for i in range(k + 1, n):
-                a[i, k] /= a[k, k]
-                for j in range(k + 1, n):
-                    a[i, j] -= a[i, k] * a[k, j]
-
-
-@_jit
-def _lu_solve(lu, piv, x):
-    """Solve ``A x = b`` in place (``x`` holds b) from :func:`_lu_factor`."""
-    n = lu.shape[0]
-    for k in range(n):
+        pivot = a[k, k]
+        a[k, k] = 1.0
+        for j in range(n):
+            a[k, j] /= pivot
+        for i in range(n):
+            if i != k:
+                f = a[i, k]
+                a[i, k] = 0.0
+                for j in range(n):
+                    a[i, j] -= f * a[k, j]
+    for k in range(n - 1, -1, -1):  # the row swaps, undone on the columns
         p = piv[k]
         if p != k:
-            x[k], x[p] = x[p], x[k]
-    for j in range(n):  # by columns: independent updates, each x[i] in the same order
-        for i in range(j + 1, n):
-            x[i] -= lu[i, j] * x[j]
-    for i in range(n - 1, -1, -1):
-        for j in range(i + 1, n):
-            x[i] -= lu[i, j] * x[j]
-        x[i] /= lu[i, i]
+            for i in range(n):
+                a[i, k], a[i, p] = a[i, p], a[i, k]
 
 
 @_jit
@@ -264,7 +263,7 @@ def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
 
 
 @_jit
-def _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale, tol, prm, y, d, dy, f):
+def _newton(rhs, t_new, y_predict, c, psi, inv, scale, tol, prm, y, d, dy, f):
     """Simplified Newton iteration of one BDF step (SciPy's solve_bdf_system).
 
     Writes the solution into ``y`` and its correction from the prediction into
@@ -280,8 +279,12 @@ def _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale, tol, prm, y, d, dy, f
         if not _all_finite(f):
             return False, k + 1
         for i in range(n):
-            dy[i] = c * f[i] - psi[i] - d[i]
-        _lu_solve(lu, piv, dy)
+            f[i] = c * f[i] - psi[i] - d[i]
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += inv[i, j] * f[j]
+            dy[i] = acc
         dy_norm = _rms_ratio(dy, scale, 1.0)
         rate = -1.0
         if dy_norm_old >= 0.0:
@@ -361,11 +364,11 @@ def _order_change(D, order, error_norm, scale):
 def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     """The work arrays of a run at ``t_out[0]`` (first step size, first Jacobian).
 
-    Returns ``(states, counts, real, ints, D, J, lu, piv, jac_factor, y,
+    Returns ``(states, counts, real, ints, D, J, inv, piv, jac_factor, y,
     scratch, w)``: everything :func:`advance` needs to go on (it allocates
     nothing), so a run can stop and resume
     anywhere with the same arithmetic (``real = [t, h_abs, newton_tol]``,
-    ``ints = [order, n_equal_steps, have_lu, i_out]``).
+    ``ints = [order, n_equal_steps, have_inv, i_out]``).
     """
     n = y0.shape[0]
     states = np.full((t_out.shape[0], n), np.nan)
@@ -396,7 +399,7 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
 
 @_jit
 def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_nfev,
-            states, counts, real, ints, D, J, lu, piv, jac_factor, y, scratch, w):
+            states, counts, real, ints, D, J, inv, piv, jac_factor, y, scratch, w):
     """Integrate on from the work arrays of :func:`start` for about ``chunk_nfev`` right-hand sides.
 
     Parameters
@@ -421,10 +424,10 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
         Return (status -1) once this many more are spent, to be called again
         with the same arrays: the caller gets control back (Ctrl-C, a wall
         budget, progress) without changing a bit of the result.
-    states, counts, real, ints, D, J, lu, piv, jac_factor, y, scratch, w : arrays
+    states, counts, real, ints, D, J, inv, piv, jac_factor, y, scratch, w : arrays
         From :func:`start`, updated in place. ``states`` rows past the
-        stopping time stay NaN; ``counts``: right-hand sides, Jacobians, LU
-        factorizations, steps.
+        stopping time stay NaN; ``counts``: right-hand sides, Jacobians, Newton-matrix
+        inversions (SciPy's LU factorizations), steps.
 
     Returns
     -------
@@ -434,7 +437,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
     # their rows and views count no references
     states, counts, real, ints = borrowed(states), borrowed(counts), borrowed(real), borrowed(ints)
-    D, J, lu, piv = borrowed(D), borrowed(J), borrowed(lu), borrowed(piv)
+    D, J, inv, piv = borrowed(D), borrowed(J), borrowed(inv), borrowed(piv)
     jac_factor, y, scratch, w = borrowed(jac_factor), borrowed(y), borrowed(scratch), borrowed(w)
     prm, t_out = borrowed(prm), borrowed(t_out)
     y_predict, psi, scale, y_new, d, dy, f = (scratch[0], scratch[1], scratch[2], scratch[3],
@@ -445,7 +448,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     n_out = t_out.shape[0]
     t_bound = t_out[-1]
     t, h_abs, newton_tol = real[0], real[1], real[2]
-    order, n_equal_steps, have_lu, i_out = ints[0], ints[1], ints[2] != 0, ints[3]
+    order, n_equal_steps, have_inv, i_out = ints[0], ints[1], ints[2] != 0, ints[3]
     chunk_end = counts[0] + chunk_nfev
     status = 0
     while i_out < n_out:
@@ -457,7 +460,10 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             break
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         if h_abs > max_step:
-            _change_d(D, order, max_step / h_abs, w, new_d)
+            # t + h - t rounds a step held at max_step one ulp long on about half
+            # the steps: SciPy rescales the differences for that ulp, we need not
+            if h_abs > max_step * (1.0 + 4.0 * _EPS):
+                _change_d(D, order, max_step / h_abs, w, new_d)
             h_abs = max_step
             n_equal_steps = 0
         elif h_abs < min_step:
@@ -475,7 +481,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                 t_new = t_bound
                 _change_d(D, order, abs(t_new - t) / h_abs, w, new_d)
                 n_equal_steps = 0
-                have_lu = False
+                have_inv = False
             h = t_new - t
             h_abs = abs(h)
             _predict(D, order, rtol, atol, y_predict, psi, scale)
@@ -483,14 +489,14 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             converged = False
             n_iter = 0
             while not converged:
-                if not have_lu:
+                if not have_inv:
                     for i in range(n):
                         for j in range(n):
-                            lu[i, j] = (1.0 if i == j else 0.0) - c * J[i, j]
-                    _lu_factor(lu, piv)
+                            inv[i, j] = (1.0 if i == j else 0.0) - c * J[i, j]
+                    _invert(inv, piv)
                     counts[2] += 1
-                    have_lu = True
-                converged, n_iter = _newton(rhs, t_new, y_predict, c, psi, lu, piv, scale,
+                    have_inv = True
+                converged, n_iter = _newton(rhs, t_new, y_predict, c, psi, inv, scale,
                                             newton_tol, prm, y_new, d, dy, f)
                 counts[0] += n_iter
                 if not converged:
@@ -501,13 +507,13 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                                   jac_work)
                     counts[0] += 1 + nf
                     counts[1] += 1
-                    have_lu = False
+                    have_inv = False
                     current_jac = True
             if not converged:
                 h_abs *= 0.5
                 _change_d(D, order, 0.5, w, new_d)
                 n_equal_steps = 0
-                have_lu = False
+                have_inv = False
                 continue
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + n_iter)
             for i in range(n):
@@ -535,7 +541,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             h_abs *= factor
             _change_d(D, order, factor, w, new_d)
             n_equal_steps = 0
-            have_lu = False
+            have_inv = False
 
         # dense output on the samples of this step (polynomial as rescaled above)
         while i_out < n_out and t_out[i_out] <= t:
@@ -549,7 +555,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             status = 2
             break
     real[0], real[1] = t, h_abs
-    ints[0], ints[1], ints[2], ints[3] = order, n_equal_steps, 1 if have_lu else 0, i_out
+    ints[0], ints[1], ints[2], ints[3] = order, n_equal_steps, 1 if have_inv else 0, i_out
     return status
 
 
@@ -596,7 +602,7 @@ def solve(rhs, box, prm, y0, t_out, rtol, atol, max_step, bound, max_nfev, betwe
     t_stop : float
         Time of the last accepted step.
     counts : int array (4,)
-        Right-hand-side evaluations, Jacobians, LU factorizations, steps.
+        Right-hand-side evaluations, Jacobians, Newton-matrix inversions, steps.
     """
     _compile()
     chunk_nfev = CHUNK_NFEV if chunk_nfev is None else chunk_nfev
