@@ -37,8 +37,8 @@ import numba
 from numba import njit
 from numba.core import event
 
-__all__ = ["kernel", "wrap_angle", "package_stamp", "cache_dir", "announce_compile", "CACHE",
-           "CompileCacheWarning"]
+__all__ = ["kernel", "wrap_angle", "package_stamp", "cache_dir", "announce_compile",
+           "on_first_compile", "CACHE", "CompileCacheWarning"]
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -308,6 +308,16 @@ def wrap_angle(a):
 
 
 _ANNOUNCED = []
+_FIRST_COMPILE_HOOKS = []
+
+
+def on_first_compile(hook) -> None:
+    """Call ``hook()`` when this process starts its first compilation (see :func:`announce_compile`).
+
+    :mod:`nhcontrol.fast.ahead` starts compiling the integrator there. A hook
+    that raises is ignored: what it speeds up happens anyway.
+    """
+    _FIRST_COMPILE_HOOKS.append(hook)
 
 
 def announce_compile() -> None:
@@ -316,6 +326,11 @@ def announce_compile() -> None:
         _ANNOUNCED.append(True)
         print("nhcontrol: compiling kernels for the fast path (once; cached)",
               file=sys.stderr, flush=True)
+        for hook in _FIRST_COMPILE_HOOKS:
+            try:
+                hook()
+            except Exception:  # noqa: BLE001 - an optimization must not break compiling
+                pass
 
 
 class _CompileNotice(event.Listener):

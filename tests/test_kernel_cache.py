@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 
 from nhcontrol import kernel
+from nhcontrol.fast.ahead import HELPER_ENV
 from nhcontrol.systems import wmr
 
 
@@ -283,8 +284,10 @@ class Scenario:
         (self.site / "nhcontrol" / "_cache_probe.py").write_text(_CALLER_SRC)
         (top / "run.py").write_text(_RUN)
         self.home.mkdir()
+        # HELPER_ENV: these processes compile their probe only, no integrator ahead
         self.env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(self.home),
-                    "PYTHONPATH": str(self.site), "PYTHONNOUSERSITE": "1", "LC_ALL": "C.UTF-8"}
+                    "PYTHONPATH": str(self.site), "PYTHONNOUSERSITE": "1", "LC_ALL": "C.UTF-8",
+                    HELPER_ENV: "1"}
         if numba:
             (top / "numba").mkdir()
             self.env["NUMBA_CACHE_DIR"] = str(top / "numba")

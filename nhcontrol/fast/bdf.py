@@ -26,6 +26,7 @@ from numba.core.types import CompileResultWAP
 from numba import types
 
 from .. import kernel as _kernel
+from . import ahead
 from .views import borrowed
 
 # nogil: a thread pool runs draws in parallel; error_model as in nhcontrol.kernel.
@@ -647,6 +648,7 @@ def _compile() -> None:
     loop in the cache index, and every later process would recompile it on
     loading the index).
     """
+    ahead.wait()  # a helper compiling them ahead (nhcontrol.fast.ahead): then a cache load
     for fn, sig in ((start, START_SIGNATURE), (advance, ADVANCE_SIGNATURE)):
         if not fn.signatures:
             fn.compile(sig)
@@ -657,3 +659,6 @@ def integrator():
     """:func:`solve`, with its compiled parts ready."""
     _compile()
     return solve
+
+
+_kernel.on_first_compile(lambda: ahead.compile_ahead((start, advance)))

@@ -185,6 +185,10 @@ def _evaluation_order(blocks, cmap) -> list[int]:
     return order
 
 
+#: ``outputs_series(times, states, prm) -> outputs`` as :func:`nhcontrol.fast.signals` calls it.
+_SERIES_SIGNATURE = "float64[:, ::1](float64[::1], float64[:, ::1], float64[::1])"
+
+
 def _decorator(cache: bool, signature: str | None = None) -> str:
     """The ``@njit(...)`` line of a generated function (eager with a ``signature``)."""
     sig = f"{signature}, " if signature else ""
@@ -241,7 +245,9 @@ def _generate(loop, blocks, refs, position, cache: bool, sampled: bool = False) 
               '    """The loop\'s outputs at (t, y) into column k of out."""', *evaluate]
     for r in range(omap.shape[0]):
         lines.append(f"    out[{r}, k] = {_sources(omap[r], blocks, n_out_total)}")
-    lines += ["", "", _decorator(cache),
+    # eager on a continuous loop, so it compiles while a helper compiles the integrator
+    # (nhcontrol.fast.ahead) rather than after it
+    lines += ["", "", _decorator(cache, None if sampled else f'"{_SERIES_SIGNATURE}"'),
               "def outputs_series(times, states, prm):",
               f"    res = np.empty(({omap.shape[0]}, times.shape[0]))",
               "    for k in range(times.shape[0]):",
