@@ -265,7 +265,7 @@ def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None
         f"| of which `build` (python-control interconnect) | {ms['build']:.1f} ms |",
         f"| `run_loop(setup, method=\"fast\")` (a built loop) | {ms['run_loop']:.1f} ms |",
         f"| `fast_loop(setup)` (compiled module cached per built loop) | {ms['fast_loop']:.2f} ms |",
-        f"| `integrate` ({', '.join(map(str, run['counts']))}: RHS, Jacobians, LU, steps) | "
+        f"| `integrate` ({', '.join(map(str, run['counts']))}: RHS, Jacobians, inversions, steps) | "
         f"{ms['integrate']:.1f} ms |",
         f"| the same in one chunk; in chunks of 500 RHS (Ctrl-C granularity cost) | "
         f"{ms['integrate_one_chunk']:.1f} ms; {ms['integrate_chunks_of_500']:.1f} ms |",

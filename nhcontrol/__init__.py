@@ -19,8 +19,12 @@ The flat API is built from the modules' ``__all__``, as python-control's:
 from .exceptions import *  # noqa: F401,F403
 from .exceptions import __all__ as _exceptions
 from .registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
-from .blocks import *  # noqa: F401,F403
+from . import blocks as _blocks_package
 from .blocks import __all__ as _blocks
+# not `from .blocks import *`: it would import the derived-normal-form blocks, and
+# with them sympy (a second), which load on first use instead (__getattr__ below)
+globals().update({name: getattr(_blocks_package, name) for name in _blocks
+                  if name not in _blocks_package._GENERIC})
 from .systems import WMRParameters
 from . import scenarios  # noqa: F401 - registers the paper's references
 from .spec import LoopSpec, initial_state, resolve
@@ -38,3 +42,9 @@ __all__ = [*_exceptions, "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "
            "run_loop", "simulate", "register_controller", "register_estimator",
            "register_reference", "register_system", "montecarlo", "MonteCarloResult",
            "AnalysisConfig", "analyze"]
+
+
+def __getattr__(name):
+    if name in _blocks_package._GENERIC:
+        return getattr(_blocks_package, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

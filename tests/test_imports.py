@@ -1,6 +1,8 @@
 """The import graph of the package has no cycles, counting imports inside functions too."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "nhcontrol"
@@ -85,3 +87,12 @@ def test_no_import_cycles():
 def test_errors_are_at_the_bottom():
     assert import_graph()["nhcontrol.exceptions"] == set()
     assert import_graph()["nhcontrol.registry"] <= {"nhcontrol.exceptions"}
+
+
+def test_sympy_loads_with_the_derived_blocks_not_with_the_package():
+    """``import nhcontrol`` leaves sympy (a second) to the first use of a derived-form block."""
+    code = ("import sys, nhcontrol; before = 'sympy' in sys.modules; nhcontrol.DerivedModel; "
+            "print(before, 'sympy' in sys.modules)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=PACKAGE.parent)
+    assert run.stdout.split() == ["False", "True"]
