@@ -12,7 +12,10 @@ What it is: ``solve_ivp(method="BDF")`` - NDF formulas of orders 1-5,
 quasi-constant step, Newton with a reused finite-difference Jacobian, the
 same error norm and step control, and its dense output for the sample
 times - so ``rtol``, ``atol`` and ``max_step`` mean what they mean on the
-python-control path. Why BDF: ``docs/performance.md``.
+python-control path. Two departures below the tolerances: the Newton matrix
+is inverted where SciPy factors it, and a step held at ``max_step`` is not
+rescaled for one ulp of rounding. Why BDF, and why those:
+``docs/performance.md``.
 """
 
 import math
