@@ -1,8 +1,9 @@
 """The integrator compiled ahead in a helper process (nhcontrol.fast.ahead), without compiling it.
 
 The helper script runs for real on a stand-in package whose ``fast/bdf.py``
-only records the call, so these tests take milliseconds; what the helper
-saves on a real first run is measured by ``python benchmarks/bench.py --cold``.
+only records the call, so no test takes more than a fraction of a second;
+what the helper saves on a real first run is measured by
+``python benchmarks/bench.py --cold``.
 """
 
 from __future__ import annotations
