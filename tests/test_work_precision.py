@@ -43,9 +43,14 @@ def _check_errors_shrink(problem, solvers):
         assert tight["time_median"] > 0
 
 
+@pytest.mark.slow
 def test_tight_solvers_agree(short_circle):
     """The fast path (BDF port) and LSODA (ODEPACK), and CVODE where installed, agree
-    at rtol 1e-10 to far below the errors at rtol 1e-6 (about 1e-5 here)."""
+    at rtol 1e-10 to far below the errors at rtol 1e-6 (about 1e-5 here).
+
+    Slow (16 s): the benchmark's reference, checked with the benchmark's other slow
+    checks; the default run keeps the port against python-control's LSODA at tight
+    tolerances (tests/test_fast.py)."""
     x_ref, agreement = wp.reference(short_circle, _solvers(["fast", "LSODA", "CVODE"]),
                                     ("LSODA", "CVODE"), rtol=1e-10, atol=1e-12)
     assert np.max(np.abs(x_ref)) > 10  # the peaking is inside the horizon
