@@ -62,6 +62,8 @@ from .response import versions
 from .exceptions import KernelError, SimulationError
 from .io import _fault_point, atomic_path, result_set
 from .simulate import build, run_loop
+from .checks import check_memory, number, output_times, pose, seed as check_seed
+from .checks import solver_options, whole
 from .spec import resolve
 from .systems.wmr import PARAMETER_NAMES, WMRParameters, wheel_to_body
 
@@ -274,22 +276,42 @@ class MonteCarloResult:
             save_figure(fig, rs.file(name))
 
 
-def _validate(n, uncertainty, seed, chunk_size, executor, workers):
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise ValueError(f"n (number of draws) must be a positive integer, got {n!r}")
-    if not (isinstance(uncertainty, (int, float)) and math.isfinite(uncertainty)
-            and 0 <= uncertainty < 1):
-        raise ValueError(f"uncertainty must be a relative half-width in [0, 1), got {uncertainty!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if chunk_size is not None and (isinstance(chunk_size, bool) or
-                                   not isinstance(chunk_size, (int, np.integer)) or chunk_size <= 0):
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
-                                or workers < 1):
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+def _validate(n, uncertainty, seed, chunk_size, executor, workers, dt, trace_dt):
+    whole("n (number of draws)", n, 1)
+    number("uncertainty", uncertainty, lambda v: 0 <= v < 1,
+           "a relative half-width in [0, 1)")
+    check_seed(seed)
+    if chunk_size is not None:
+        whole("chunk_size", chunk_size, 1)
+    if workers is not None:
+        whole("workers", workers, 1)
+    if isinstance(executor, type):
+        raise ValueError(f"executor must be an executor, not its class: pass "
+                         f"{executor.__name__}(), got {executor!r}")
     if executor is not None and not callable(getattr(executor, "submit", None)):
         raise ValueError(f"executor must be a concurrent.futures.Executor, got {executor!r}")
+    dt = number("dt", dt, lambda v: v > 0, "a finite sample time > 0 [s]")
+    trace_dt = number("trace_dt", trace_dt, lambda v: v >= dt,
+                      f"a finite sample time >= dt = {dt:g} s")
+    stride = trace_dt / dt
+    if abs(stride - round(stride)) > 1e-9 * stride:
+        raise ValueError(f"trace_dt = {trace_dt:g} s is not a whole number of dt = {dt:g} s")
+
+
+#: Bytes a finished draw keeps besides its traces: its table row (a dict of some
+#: 40 floats) and its share of the chunk's arrays.
+_DRAW_BYTES = 4096
+
+
+def _check_memory(n, spec, timepts, stride, workers):
+    """The study's memory within the budget (:func:`nhcontrol.checks.memory_budget`):
+    every draw's traces and row, and each worker's running draw, before any draw runs."""
+    kept = n * (len(TRACE_SIGNALS) * (timepts[::stride].size) * 8 * 2 + _DRAW_BYTES)
+    step = min(timepts[1], spec.sample_time or timepts[1])
+    running = workers * (spec.t_final / step + 1) * 64 * 8 * 3  # signals as run, kept, metrics
+    check_memory(kept + running, f"{n} draws of t_final = {spec.t_final:g} s "
+                 f"(samples every {step:g} s, on {workers} workers)",
+                 "fewer draws, a shorter t_final or a longer dt")
 
 
 def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
@@ -373,7 +395,7 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
     KernelError
         If a block of the loop has no compiled kernel (the error names it).
     """
-    _validate(n, uncertainty, seed, chunk_size, executor, workers)
+    _validate(n, uncertainty, seed, chunk_size, executor, workers, dt, trace_dt)
     with result_set(out, command="montecarlo") if out is not None else nullcontext() as rs:
         result = _study(n, uncertainty, reference, estimator, seed, executor, chunk_size,
                         controller, t_final, disturbance, workers, progress, dt, trace_dt,
@@ -395,6 +417,15 @@ def _study(n, uncertainty, reference, estimator, seed, executor, chunk_size, con
     spec = resolve(reference, controller, estimator, uncertainty=0.0, disturbance=disturbance,
                    t_final=t_final, system=system, **extras)
     t_final = spec.t_final
+    timepts = output_times(t_final, dt)
+    tolerances = solver_options(*tolerances, t_final)
+    for name, p in (("x0", spec.x0), ("xhat0", spec.xhat0)):
+        if p is not None:
+            pose(p, name, tolerances[3])
+    workers = int(workers or os.cpu_count() or 1)
+    stride = int(round(trace_dt / dt))
+    _check_memory(n, spec, timepts, stride, 1 if executor is None and workers == 1 else
+                  max(workers, 2))
     setup = build(spec)
     try:
         base = fast_loop(setup)
@@ -402,10 +433,7 @@ def _study(n, uncertainty, reference, estimator, seed, executor, chunk_size, con
         if executor is not None and not isinstance(executor, ThreadPoolExecutor):
             raise
         base = setup
-    timepts = np.arange(0.0, t_final + 0.5 * dt, dt)
-    workers = int(workers or os.cpu_count() or 1)
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
-    stride = max(1, int(round(trace_dt / dt)))
     tasks = _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances,
                    min(5.0, t_final / 2), stride)
 

@@ -33,6 +33,8 @@ from .fast import RunWatch, check_overrides, run_fast, run_fast_sampled
 from .loop import closed_loop
 from .registry import CONTROLLERS, ESTIMATORS
 from .sampled import diverged_error, overflow_error, sample_grid, sampled, wall_spent_error
+from .checks import check_memory as _check_memory, method as check_method, output_times
+from .checks import overrides, pose, solver_options
 from .spec import DEFAULT_SAMPLE_TIME, LoopSpec, initial_state, resolve
 from .response import closed_loop_response, describe_state
 
@@ -257,51 +259,57 @@ def simulate(reference="circle", controller="bsmc", estimator="state", uncertain
                    delay=delay, pose_rate=pose_rate, pose_latency=pose_latency,
                    pose_dropout=pose_dropout, encoder_counts=encoder_counts,
                    discretization=discretization)
-    dt = _positive("dt", dt)
+    timepts = output_times(spec.t_final, dt)
+    # checked before the blocks (a sensor's noise table, a delay line) allocate anything
+    run = run_options(method, rtol, atol, max_step, bound, spec, params)
+    step = min(timepts[1], spec.sample_time or timepts[1])
+    _samples_fit(spec.t_final, step, _MIN_WIDTH)
     setup = build(spec)
-    check_memory(setup, spec.t_final, min(dt, spec.sample_time or dt))
-    timepts = np.arange(0.0, spec.t_final + 0.5 * dt, dt)
-    if timepts.size < 2:
-        raise ValueError(f"t_final = {spec.t_final:g} s is shorter than one output sample "
-                         f"dt = {dt:g} s")
-    return run_loop(setup, timepts, method=method, rtol=rtol, atol=atol,
-                    max_step=max_step, bound=bound, params=params)
+    check_memory(setup, spec.t_final, step)
+    return run_loop(setup, timepts, **run)
 
 
-#: Largest memory a run's samples may take [GiB] (environment: ``NHCONTROL_MEMORY_BUDGET``).
-MEMORY_BUDGET_GIB = 2.0
 _COPIES = 4  # states and outputs, as solved, as a response, and once more as a table
+
+
+def run_options(method, rtol, atol, max_step, bound, spec: LoopSpec, params=None) -> dict:
+    """The run settings of :func:`run_loop`, checked against the loop ``spec``.
+
+    Raises
+    ------
+    ValueError
+        A method that is not one, a tolerance, step limit or bound out of
+        range (:func:`nhcontrol.checks.solver_options`), an initial pose
+        outside the box, or ``params`` that are not a dict of numbers.
+    """
+    rtol, atol, max_step, bound = solver_options(rtol, atol, max_step, bound, spec.t_final)
+    for name, p in (("x0", spec.x0), ("xhat0", spec.xhat0)):
+        if p is not None:
+            pose(p, name, bound)
+    return dict(method=check_method(method), rtol=rtol, atol=atol, max_step=max_step,
+                bound=bound, params=overrides(params))
+
+
+#: Fewer signals than any loop records: the check before the build never refuses a run
+#: that the exact one after it would take.
+_MIN_WIDTH = 16
 
 
 def check_memory(setup: LoopSetup, t_final: float, dt: float) -> float:
     """The memory a run's samples take [bytes]; a ``ValueError`` beyond the budget.
 
     Samples every ``dt`` (the output step, or the sample time of a sampled
-    loop if shorter) of every state and output, held about four times over.
-    The budget is :data:`MEMORY_BUDGET_GIB`, or ``NHCONTROL_MEMORY_BUDGET``
-    [GiB] when set.
+    loop if shorter) of every state and output, held about four times over
+    (budget: :func:`nhcontrol.checks.memory_budget`).
     """
-    budget = float(os.environ.get("NHCONTROL_MEMORY_BUDGET", MEMORY_BUDGET_GIB))
+    return _samples_fit(t_final, dt, setup.loop.nstates + setup.loop.noutputs)
+
+
+def _samples_fit(t_final: float, dt: float, width: int) -> float:
     samples = t_final / dt + 1
-    width = setup.loop.nstates + setup.loop.noutputs
-    need = samples * width * 8.0 * _COPIES
-    if need > budget * 2**30:
-        raise ValueError(f"t_final = {t_final:g} s at a step of {dt:g} s is {samples:.3g} "
-                         f"samples of {width} signals, about {need / 2**30:.3g} GiB, beyond "
-                         f"the memory budget of {budget:g} GiB (NHCONTROL_MEMORY_BUDGET); "
-                         f"shorten t_final or raise dt")
-    return need
-
-
-def _positive(name, value, allow_inf=False):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
-    if not (v > 0 and (math.isfinite(v) or allow_inf)):
-        raise ValueError(f"{name} must be a {'' if allow_inf else 'finite '}number > 0, "
-                         f"got {value!r}")
-    return v
+    return _check_memory(samples * width * 8.0 * _COPIES,
+                         f"t_final = {t_final:g} s at a step of {dt:g} s is {samples:.3g} "
+                         f"samples of {width} signals", "shorten t_final or raise dt")
 
 
 def run_loop(setup: LoopSetup, timepts, method="auto", rtol=1e-6, atol=1e-8, max_step=0.01,
@@ -318,10 +326,10 @@ def run_loop(setup: LoopSetup, timepts, method="auto", rtol=1e-6, atol=1e-8, max
     path's chunks and python-control's steps or samples). A run longer than
     a second shows a progress bar on a terminal.
     """
-    params = check_overrides(setup.loop, params)
-    rtol, atol, bound = (_positive(n, v) for n, v in (("rtol", rtol), ("atol", atol),
-                                                       ("bound", bound)))
-    max_step = _positive("max_step", max_step, allow_inf=True)
+    params = check_overrides(setup.loop, overrides(params))
+    rtol, atol, max_step, bound = solver_options(rtol, atol, max_step, bound,
+                                                 float(timepts[-1] - timepts[0]))
+    method = check_method(method)
     sampled = setup.loop.isdtime(strict=True)
     if method in ("auto", "fast"):
         try:

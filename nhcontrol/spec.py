@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from .checks import MAX_HEADING, number, pose, seed as check_seed, whole
+from .exceptions import ParameterError
 from .registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 
 __all__ = ["LoopSpec", "resolve", "DEFAULT_SAMPLE_TIME"]
@@ -169,25 +172,22 @@ class LoopSpec:
 
 
 def _number(name, value, ok, what):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be {what}, got {value!r}") from None
-    if not ok(v):
-        raise ValueError(f"{name} must be {what}, got {value!r}")
-    return v
+    return number(name, value, ok, what)
 
 
-def _pose(value, name):
-    try:
-        pose = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be three numbers (x [m], y [m], theta [rad]), "
-                         f"got {value!r}") from None
-    if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
-        raise ValueError(f"{name} must be three finite numbers (x [m], y [m], theta [rad]), "
-                         f"got {value!r}")
-    return pose
+def _nominal(system, nominal):
+    """The model the controller and estimator believe in: the system's nominal parameters,
+    an object of their kind, or a mapping that changes some of them by name."""
+    base = system.nominal()
+    if nominal is None:
+        return base
+    if isinstance(nominal, Mapping):
+        return base.with_values(nominal)
+    if type(nominal) is not type(base):
+        raise ParameterError(f"nominal must be a {type(base).__name__} of the {system.name!r} "
+                             f"system or a dict of its parameters "
+                             f"({', '.join(base.to_params(''))}), got {type(nominal).__name__}")
+    return nominal
 
 
 def _reference_entry(reference):
@@ -282,22 +282,25 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
             raise ValueError(f"the {sys_entry.name!r} system has no {entry.name!r} {what}; "
                              f"it has: {', '.join(own)}")
 
-    nominal = nominal if nominal is not None else sys_entry.nominal()
+    nominal = _nominal(sys_entry, nominal)
     if hasattr(uncertainty, "array"):  # the true parameters themselves
         true, unc = uncertainty, None
     else:
-        unc = _number("uncertainty", uncertainty, lambda v: math.isfinite(v) and v > -1,
+        unc = _number("uncertainty", uncertainty, lambda v: v > -1,
                       "a finite number > -1")
         true = nominal.scaled(1 + unc)
-    noise = _number("noise", noise, lambda v: math.isfinite(v) and v >= 0,
+    noise = _number("noise", noise, lambda v: v >= 0,
                     "a finite standard deviation >= 0")
     if t_final is None:
         t_final = sc.t_final
-    t_final = _number("t_final", t_final, lambda v: math.isfinite(v) and v > 0,
+    t_final = _number("t_final", t_final, lambda v: v > 0,
                       "a finite positive time [s]")
     if sample_time is not None:
-        sample_time = _number("sample_time", sample_time, lambda v: math.isfinite(v) and v > 0,
-                              "a positive time [s]")
+        sample_time = _number("sample_time", sample_time, lambda v: v > 0,
+                              "a finite positive time [s]")
+        if sample_time > t_final:
+            raise ValueError(f"sample_time = {sample_time:g} s is longer than the run, t_final = "
+                             f"{t_final:g} s")
     if not est.measures:
         _not_applicable(est, xhat0=xhat0, eps=eps)
         if noise:
@@ -306,7 +309,7 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
     elif not est.uses_eps:
         _not_applicable(est, eps=eps)
     if eps is not None:
-        eps = _number("eps", eps, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+        eps = _number("eps", eps, lambda v: v > 0, "a finite number > 0")
 
     gains = ctrl.coerce(ctrl.gains(kind) if gains is None else gains)
     bounded = hasattr(gains, "tau_max")  # a gains dataclass with a torque bound
@@ -317,14 +320,15 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         if not bounded:
             raise ValueError(f"tau_max does not apply to the {ctrl.name!r} controller: its "
                              f"gains have no tau_max")
-        tau_max = _number("tau_max", tau_max, lambda v: v > 0, "> 0 (inf: no bound) [N m]")
+        tau_max = number("tau_max", tau_max, lambda v: v > 0, "> 0 (inf: no bound) [N m]",
+                         finite=False)
         gains = replace(gains, tau_max=tau_max)
 
     est_gains = est.gains(kind, eps) if est.gains is not None else None
     if est_gains is not None and est.validate is not None:
         est.validate(est_gains)
-    pose0 = _pose(sc.x0 if x0 is None else x0, "x0")
-    hat0 = _pose(sc.xhat0 if xhat0 is None else xhat0, "xhat0") if est.measures else None
+    pose0 = pose(sc.x0 if x0 is None else x0, "x0")
+    hat0 = pose(sc.xhat0 if xhat0 is None else xhat0, "xhat0") if est.measures else None
     sensing = _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts,
                        discretization)
     if est.discrete or noise or any(v is not None for v in sensing.values()):
@@ -338,11 +342,14 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
                          f"({sensing['pose_period'] / sample_time:.6g} samples)")
     if sensing["pose_latency"]:
         _whole_samples("pose_latency", sensing["pose_latency"], sample_time)
-    samples = _delay_samples(delay, sample_time)
+    samples = _delay_samples(delay, sample_time, t_final)
     if sample_time is not None:
         _whole_samples("t_final", t_final, sample_time)
+    if sensing["pose_latency"] and sensing["pose_latency"] >= t_final:
+        raise ValueError(f"pose_latency = {sensing['pose_latency']:g} s is not shorter than the "
+                         f"run, t_final = {t_final:g} s: no measurement would arrive")
     amplitude = 5.0 if disturbance is True else 0.0 if disturbance is False else _number(
-        "disturbance", disturbance, lambda v: math.isfinite(v) and v >= 0,
+        "disturbance", disturbance, lambda v: v >= 0,
         "True, False or an amplitude >= 0 [N m]")
     act = ACTUATORS["ideal" if actuator is None else actuator]
     from .blocks.actuators import check_actuator  # blocks import this module
@@ -350,7 +357,7 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
     return LoopSpec(system=sys_entry, reference=ref_entry, controller=ctrl, estimator=est,
                     path=path, kind=kind, gains=gains, estimator_gains=est_gains, true=true,
                     nominal=nominal, uncertainty=unc, disturbance=amplitude, noise=noise,
-                    seed=int(seed), sample_time=sample_time, x0=pose0, xhat0=hat0,
+                    seed=check_seed(seed), sample_time=sample_time, x0=pose0, xhat0=hat0,
                     t_final=t_final, actuator=None if act.build is None else act,
                     actuator_params=act_params, delay=samples, **sensing)
 
@@ -367,19 +374,18 @@ def _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts, discret
                          f"the {est.name!r} estimator passes the true state through")
     if pose_rate is not None:
         out["pose_period"] = 1.0 / _number("pose_rate", pose_rate,
-                                           lambda v: math.isfinite(v) and v > 0, "> 0 [Hz]")
+                                           lambda v: v > 0, "> 0 [Hz]")
     if pose_latency is not None:
         out["pose_latency"] = _number("pose_latency", pose_latency,
-                                      lambda v: math.isfinite(v) and v >= 0, ">= 0 [s]")
+                                      lambda v: v >= 0, ">= 0 [s]")
     if pose_dropout is not None:
         out["pose_dropout"] = _number("pose_dropout", pose_dropout, lambda v: 0 <= v < 1,
                                       "a probability in [0, 1)")
     if encoder_counts is None and est.name == "odometry":
         encoder_counts = DEFAULT_ENCODER_COUNTS
     if encoder_counts is not None:
-        n = _number("encoder_counts", encoder_counts, lambda v: v >= 1 and v == int(v),
-                    "a whole number of counts per revolution >= 1")
-        out["encoder_counts"] = int(n)
+        out["encoder_counts"] = whole("encoder_counts", encoder_counts, 1, 2**31 - 1,
+                                      "a whole number of counts per revolution >= 1")
     if discretization is not None:
         methods = _discrete_methods(est)
         if not methods:
@@ -417,14 +423,16 @@ def _is_whole(n: float) -> bool:
     return abs(n - round(n)) <= 1e-9 * max(1.0, abs(n))
 
 
-def _delay_samples(delay, sample_time) -> int:
-    """The computation delay in samples (0 for none)."""
+def _delay_samples(delay, sample_time, t_final) -> int:
+    """The computation delay in samples (0 for none); shorter than the run."""
     if delay is None:
         return 0
-    delay = _number("delay", delay, lambda v: math.isfinite(v) and v >= 0,
-                    "a finite time >= 0 [s]")
+    delay = _number("delay", delay, lambda v: v >= 0, "a finite time >= 0 [s]")
     if delay == 0:
         return 0
+    if delay >= t_final:
+        raise ValueError(f"delay = {delay:g} s is not shorter than the run, t_final = "
+                         f"{t_final:g} s: no torque would reach the wheels")
     if sample_time is None:
         raise ValueError("a computation delay needs a sampled-data loop: give sample_time "
                          "(the delay is a whole number of its samples)")

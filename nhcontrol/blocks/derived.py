@@ -23,6 +23,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..checks import number
+from ..exceptions import ParameterError
 from ..registry import SYSTEMS, SystemEntry
 
 __all__ = ["DerivedParameters", "derived_system"]
@@ -52,6 +54,15 @@ class DerivedParameters:
 
     def scaled(self, factor: float) -> "DerivedParameters":
         return DerivedParameters(self.names, tuple(float(v) * factor for v in self.values))
+
+    def with_values(self, values) -> "DerivedParameters":
+        """These parameters with some replaced by name; a ParameterError for an unknown one."""
+        unknown = [k for k in values if k not in self.names]
+        if unknown:
+            raise ParameterError(f"the system has no parameter(s) {unknown}; its parameters: "
+                                 f"{', '.join(self.names)}")
+        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v)) for n, v in
+                                                   zip(self.names, self.values)))
 
     def sample(self, rng: np.random.Generator, uncertainty: float) -> "DerivedParameters":
         """Each value uniform within ±``uncertainty`` of these."""

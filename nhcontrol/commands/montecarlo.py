@@ -50,6 +50,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise ValueError("--scheduler needs the address of a dask scheduler "
+                         "(e.g. tcp://host:8786), got ''")
     if args.scheduler and args.workers is not None:
         raise ValueError("--workers (local threads) does not apply with --scheduler")
     client = _client(args.scheduler) if args.scheduler else None

@@ -73,7 +73,7 @@ def _options(args) -> dict:
                  x0=args.x0, xhat0=args.xhat0, seed=args.seed or 0, tau_max=args.tau_max,
                  eps=args.eps, method=args.method, **loop_extras(args))
     defaults = {n: p.default for n, p in inspect.signature(simulate).parameters.items()
-                if n not in ("gains", "nominal", "params")}
+                if n in recordable()}
     return defaults | given
 
 
@@ -88,25 +88,63 @@ def _decode(options: dict) -> dict:
             for k, v in options.items()}
 
 
+#: Largest summary.json that --from reads [bytes] (a run's record is a few kB).
+MAX_RECORD_BYTES = 1 << 20
+
+
 def recorded_options(path: Path) -> dict:
-    """The options recorded in a ``summary.json`` of ``simulate``; ``ValueError`` if it is not one."""
-    from ..simulate import simulate
-    try:
-        record = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise ValueError(f"--from {str(path)!r}: {exc.strerror}") from None
-    except ValueError:
-        raise ValueError(f"--from {str(path)!r} is not JSON") from None
+    """The options recorded in a ``summary.json`` of ``simulate``; ``ValueError`` if it is not one.
+
+    Only a regular file of at most :data:`MAX_RECORD_BYTES`, strict JSON (no
+    NaN or Infinity), and only the options this command records: everything
+    else is refused before the run (the values are checked by
+    :func:`nhcontrol.simulate` as any others).
+    """
+    record = _read_record(Path(path))
     run = record.get("run") if isinstance(record, dict) else None
     if not (isinstance(run, dict) and run.get("command") == "simulate"
             and isinstance(run.get("options"), dict)):
         raise ValueError(f"--from {str(path)!r} is not a summary.json written by "
                          "'nhcontrol simulate' (no run.options)")
-    unknown = set(run["options"]) - set(inspect.signature(simulate).parameters)
+    unknown = set(run["options"]) - set(recordable())
     if unknown:
-        raise ValueError(f"--from {str(path)!r} records options this version does not know: "
-                         f"{sorted(unknown)}")
+        raise ValueError(f"--from {str(path)!r} records options 'nhcontrol simulate' does not "
+                         f"record: {sorted(unknown)}")
     return _decode(run["options"])
+
+
+def recordable() -> list[str]:
+    """The options a ``simulate`` record holds: :func:`nhcontrol.simulate`'s, but the objects."""
+    from ..simulate import simulate
+    return [n for n in inspect.signature(simulate).parameters
+            if n not in ("gains", "nominal", "params")]
+
+
+def _read_record(path: Path):
+    import os
+    import stat
+
+    def strict(constant):
+        raise ValueError(f"--from {str(path)!r} is not strict JSON ({constant})")
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"--from {str(path)!r} is not a regular file")
+        if st.st_size > MAX_RECORD_BYTES:
+            raise ValueError(f"--from {str(path)!r} is {st.st_size} bytes, more than a run's "
+                             f"record ({MAX_RECORD_BYTES} at most)")
+        with open(path, "rb") as f:
+            text = f.read(MAX_RECORD_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f"--from {str(path)!r}: {exc.strerror}") from None
+    try:
+        return json.loads(text, parse_constant=strict)
+    except RecursionError:
+        raise ValueError(f"--from {str(path)!r} is nested too deeply for a run's record") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"--from {str(path)!r} is not UTF-8 text") from None
+    except json.JSONDecodeError:
+        raise ValueError(f"--from {str(path)!r} is not JSON") from None
 
 
 def run(args) -> int:

@@ -37,7 +37,7 @@ from .compile import LoopModule, compile_loop, pack_parameters, substeps_of
 
 __all__ = ["FastLoop", "fast_loop", "integrate", "signals", "run_fast", "run_metrics",
            "step_samples", "run_fast_sampled",
-           "check_overrides", "check_status", "work_budget",
+           "check_overrides", "check_status", "fault_error", "work_budget",
            "STATUS"]
 
 
@@ -96,16 +96,18 @@ class FastLoop:
         return replace(self, param_values=tuple(values))
 
     def rhs(self, t, x) -> np.ndarray:
-        """The loop's state derivative (compiled)."""
-        dx = np.empty(len(self.state_labels))
-        self.module.module.rhs(float(t), np.ascontiguousarray(x, dtype=float), self.prm, dx)
+        """The loop's state derivative (compiled); a kernel's error as :func:`fault_error`."""
+        dx, prm = np.empty(len(self.state_labels)), self.prm
+        if self.module.module.rhs(float(t), np.ascontiguousarray(x, dtype=float), prm, dx):
+            raise fault_error(self, prm)
         return dx
 
     def outputs(self, t, x) -> np.ndarray:
         """The loop's outputs (compiled), in the order of :attr:`output_labels`."""
-        out = np.empty((len(self.output_labels), 1))
-        self.module.module.write_outputs(float(t), np.ascontiguousarray(x, dtype=float),
-                                         self.prm, out, 0)
+        out, prm = np.empty((len(self.output_labels), 1)), self.prm
+        if self.module.module.write_outputs(float(t), np.ascontiguousarray(x, dtype=float),
+                                            prm, out, 0):
+            raise fault_error(self, prm)
         return out[:, 0]
 
 
@@ -187,14 +189,48 @@ def integrate(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=
         raise ValueError("timepts must be at least two increasing times")
     if max_wall is not None and not max_wall > 0:
         raise ValueError(f"max_wall must be a number of seconds > 0, got {max_wall!r}")
-    m = fl.module.module
+    m, prm = fl.module.module, fl.prm
     budget = work_budget(t[-1] - t[0], max_step) if max_nfev is None else int(max_nfev)
     watch = RunWatch(t[0], t[-1], max_wall, progress)
     try:
-        return integrator()(m.rhs, m.box, fl.prm, fl.x0.copy(), t, float(rtol), float(atol),
-                            float(max_step), float(bound), budget, watch)
+        result = integrator()(m.rhs, m.box, prm, fl.x0.copy(), t, float(rtol), float(atol),
+                              float(max_step), float(bound), budget, watch)
     finally:
         watch.close()
+    if result[1] == FAULTED:
+        raise fault_error(fl, prm)
+    return result
+
+
+#: The integrator's status for a right-hand side that failed: a kernel raised.
+FAULTED = 6
+
+
+def fault_error(fl: FastLoop, prm) -> SimulationError:
+    """The error of a kernel that raised inside a compiled evaluation, naming its block.
+
+    numba cannot pass an exception out of the integrator's first-class
+    functions, so the compiled loop records the kernel, the time and the
+    state (:mod:`nhcontrol.fast.compile`, ``FAULT``); the kernel is called
+    there again from Python, where its exception keeps its message.
+    """
+    m = fl.module.module
+    site = int(prm[m.FAULT])
+    if not site:
+        return SimulationError("a compiled evaluation failed without a fault record")
+    block, role, kernel, x0, nx, u0, nu, p0, p1, header = m.SITES[site - 1]
+    t = float(prm[m.FAULT + 1])
+    y = np.array(prm[m.FAULT + 2:m.FAULT + 2 + fl.x0.size])
+    if p0 < 0:  # a block with a table: its range is in the table header
+        p0, p1 = int(prm[header]), int(prm[header + 1])
+    try:
+        getattr(m, kernel)(t, y[x0:x0 + nx].copy(), np.array(prm[u0:u0 + nu]),
+                           np.array(prm[p0:p1]))
+        why = "it raised in compiled code (called again from Python, it did not)"
+    except Exception as exc:  # noqa: BLE001 - whatever the kernel raised, reported
+        why = " ".join(str(exc).split()) or type(exc).__name__
+    return SimulationError(f"block {block!r} failed at t = {t:.4g} s ({role} kernel): {why}; "
+                           f"state {describe_state(fl.state_labels, y)}")
 
 
 class RunWatch:
@@ -223,9 +259,19 @@ class RunWatch:
 
 
 def signals(fl: FastLoop, timepts, states) -> np.ndarray:
-    """The loop's outputs (rows, :attr:`FastLoop.output_labels`) at the sample times."""
-    return fl.module.module.outputs_series(np.array(timepts, float),
-                                           np.ascontiguousarray(states, dtype=float), fl.prm)
+    """The loop's outputs (rows, :attr:`FastLoop.output_labels`) at the sample times.
+
+    Raises
+    ------
+    SimulationError
+        A kernel raised at a sample (:func:`fault_error`).
+    """
+    prm = fl.prm
+    out = fl.module.module.outputs_series(np.array(timepts, float),
+                                          np.ascontiguousarray(states, dtype=float), prm)
+    if prm[fl.module.module.FAULT]:
+        raise fault_error(fl, prm)
+    return out
 
 
 def run_metrics(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3,
@@ -357,6 +403,8 @@ def step_samples(fl: FastLoop, times, bound=1e3, max_wall=None, progress=None):
         for k0 in range(0, times.size, CHUNK_SAMPLES):
             k1 = min(k0 + CHUNK_SAMPLES, times.size)
             bad = m.run_samples(times, k0, k1, y, prm, h, sub, states, out, float(bound))
+            if prm[m.FAULT]:
+                raise fault_error(fl, prm)
             if bad >= 0:  # its row is the bad state (rows after it stay NaN)
                 return states, out, int(bad), False
             if watch(times[k1 - 1]) and k1 < times.size:

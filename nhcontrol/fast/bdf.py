@@ -1,8 +1,9 @@
 """A compiled port of SciPy's variable-order BDF that knows nothing of the problem.
 
 :func:`solve` takes the problem as two compiled functions of fixed
-signatures (numba first-class functions): ``rhs(t, y, prm, dy)`` (the
-derivative written into ``dy``: nothing is allocated per evaluation) and
+signatures (numba first-class functions): ``rhs(t, y, prm, dy) -> status`` (the
+derivative written into ``dy``: nothing is allocated per evaluation; a
+nonzero status, a kernel that raised, ends the run at once) and
 ``box(y) -> size`` (the size whose reaching ``bound`` ends the run, for a
 loop its position). So it is compiled once, cached with the package, and
 runs every loop (:mod:`nhcontrol.fast.compile`) and any ODE of that
@@ -36,14 +37,15 @@ from .views import borrowed
 _jit = njit(cache=_kernel.CACHE, nogil=True, error_model="numpy")
 
 _VEC = types.float64[::1]
-#: ``rhs(t, y, prm, dy)`` of :func:`solve`: the derivative at (t, y) into ``dy``.
-RHS_SIGNATURE = types.void(types.float64, _VEC, _VEC, _VEC)
+#: ``rhs(t, y, prm, dy) -> status`` of :func:`solve`: the derivative at (t, y) into ``dy``;
+#: 0, or nonzero when it could not be evaluated (the run then ends with status 6).
+RHS_SIGNATURE = types.int64(types.float64, _VEC, _VEC, _VEC)
 #: ``box(y) -> size`` of :func:`solve`.
 BOX_SIGNATURE = types.float64(_VEC)
 
 #: Integrator outcomes (``solve`` status codes).
 STATUS = {0: "ok", 1: "step size too small", 2: "position left the box", 3: "NaN in the state",
-          4: "work budget spent", 5: "wall-time budget spent"}
+          4: "work budget spent", 5: "wall-time budget spent", 6: "the right-hand side failed"}
 
 _MAX_ORDER = 5
 #: Rows of advance's scratch: vectors (y_predict, psi, scale, y_new, d, dy, f), then
@@ -187,12 +189,15 @@ def _invert(a, piv):
 def _column_difference(rhs, t, yj, f, j, step, prm, f_new, df):
     """f(y + step e_j) − f(y) into ``df``; its largest entry and that entry's scale (SciPy's test).
 
-    ``yj`` holds y and is restored; ``f_new`` is scratch.
+    ``yj`` holds y and is restored; ``f_new`` is scratch. A failed right-hand
+    side gives a negative difference.
     """
     y_j = yj[j]
     yj[j] = y_j + step
-    rhs(t, yj, prm, f_new)
+    failed = rhs(t, yj, prm, f_new)
     yj[j] = y_j
+    if failed:
+        return -1.0, 1.0
     k = 0
     for i in range(df.shape[0]):
         df[i] = f_new[i] - f[i]
@@ -204,7 +209,8 @@ def _column_difference(rhs, t, yj, f, j, step, prm, f_new, df):
 @_jit
 def _num_jac(rhs, t, y, f, threshold, factor, prm, jac, work):
     """Forward-difference Jacobian into ``jac``, with SciPy's adaptive step ``factor`` (updated
-    in place); returns the right-hand sides spent. ``work``: scratch (_JAC_ROWS, n)."""
+    in place); returns the right-hand sides spent (-1: one failed). ``work``: scratch
+    (_JAC_ROWS, n)."""
     n = y.shape[0]
     y_scale, h, yj, f_new, df, df_new = work[0], work[1], work[2], work[3], work[4], work[5]
     for i in range(n):
@@ -220,12 +226,16 @@ def _num_jac(rhs, t, y, f, threshold, factor, prm, jac, work):
     for j in range(n):
         max_diff, scale = _column_difference(rhs, t, yj, f, j, h[j], prm, f_new, df)
         nfev += 1
+        if max_diff < 0.0:
+            return -1
         if max_diff < _JAC_DIFF_REJECT * scale:
             # the difference drowned in round-off: retry with a larger step
             new_factor = 10.0 * factor[j]
             h_new = (y[j] + new_factor * y_scale[j]) - y[j]
             max_new, scale_new = _column_difference(rhs, t, yj, f, j, h_new, prm, f_new, df_new)
             nfev += 1
+            if max_new < 0.0:
+                return -1
             if max_diff * scale_new < max_new * scale:
                 factor[j] = new_factor
                 h[j] = h_new
@@ -244,7 +254,8 @@ def _num_jac(rhs, t, y, f, threshold, factor, prm, jac, work):
 
 @_jit
 def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
-    """Hairer, Norsett & Wanner's starting step (SciPy's select_initial_step, order 1)."""
+    """Hairer, Norsett & Wanner's starting step (SciPy's select_initial_step, order 1);
+    -1 if the right-hand side failed."""
     n = y0.shape[0]
     interval = abs(t_bound - t0)
     scale, y1, f1 = np.empty(n), np.empty(n), np.empty(n)
@@ -256,7 +267,8 @@ def _initial_step(rhs, t0, y0, f0, t_bound, max_step, rtol, atol, prm):
     h0 = min(h0, interval)
     for i in range(n):
         y1[i] = y0[i] + h0 * f0[i]
-    rhs(t0 + h0, y1, prm, f1)
+    if rhs(t0 + h0, y1, prm, f1):
+        return -1.0
     for i in range(n):
         f1[i] -= f0[i]
     d2 = _rms_ratio(f1, scale, 1.0) / h0
@@ -272,7 +284,8 @@ def _newton(rhs, t_new, y_predict, c, psi, inv, scale, tol, prm, y, d, dy, f):
     """Simplified Newton iteration of one BDF step (SciPy's solve_bdf_system).
 
     Writes the solution into ``y`` and its correction from the prediction into
-    ``d``; ``dy`` and ``f`` are scratch. Returns ``(converged, iterations)``.
+    ``d``; ``dy`` and ``f`` are scratch. Returns ``(converged, iterations)``;
+    iterations -1: the right-hand side failed.
     """
     n = y.shape[0]
     for i in range(n):
@@ -280,7 +293,8 @@ def _newton(rhs, t_new, y_predict, c, psi, inv, scale, tol, prm, y, d, dy, f):
         d[i] = 0.0
     dy_norm_old = -1.0
     for k in range(_NEWTON_MAXITER):
-        rhs(t_new, y, prm, f)
+        if rhs(t_new, y, prm, f):
+            return False, -1
         if not _all_finite(f):
             return False, k + 1
         for i in range(n):
@@ -373,7 +387,8 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     scratch, w)``: everything :func:`advance` needs to go on (it allocates
     nothing), so a run can stop and resume
     anywhere with the same arithmetic (``real = [t, h_abs, newton_tol]``,
-    ``ints = [order, n_equal_steps, have_inv, i_out]``).
+    ``ints = [order, n_equal_steps, have_inv, i_out, failed]``; failed: a
+    right-hand side failed already, and :func:`advance` returns status 6).
     """
     n = y0.shape[0]
     states = np.full((t_out.shape[0], n), np.nan)
@@ -383,21 +398,25 @@ def start(rhs, prm, y0, t_out, rtol, atol, max_step):
     t = t_out[0]
     y = y0.copy()
     f = np.empty(n)
-    rhs(t, y, prm, f)
     jac_factor = np.full(n, _EPS ** 0.5)
-    h_abs = _initial_step(rhs, t, y, f, t_out[-1], max_step, rtol, atol, prm)
-    J = np.empty((n, n))
+    J = np.zeros((n, n))
     scratch = np.empty((_SCRATCH_ROWS + _JAC_ROWS + _MAX_ORDER + 1, n))
     jac_work = scratch[_SCRATCH_ROWS:_SCRATCH_ROWS + _JAC_ROWS]
-    nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm, J, jac_work)
-    counts[0] += 2 + nf  # f, the initial-step probe, the Jacobian's
-    counts[1] += 1
+    failed = rhs(t, y, prm, f) != 0
+    h_abs = -1.0 if failed else _initial_step(rhs, t, y, f, t_out[-1], max_step, rtol, atol,
+                                              prm)
+    failed = h_abs < 0.0
+    if not failed:
+        nf = _num_jac(rhs, t, y, f, atol, jac_factor, prm, J, jac_work)
+        failed = nf < 0
+        counts[0] += 2 + nf  # f, the initial-step probe, the Jacobian's
+        counts[1] += 1
     D = np.zeros((_MAX_ORDER + 3, n))
     for i in range(n):
         D[0, i] = y[i]
         D[1, i] = f[i] * h_abs
     real = np.array([t, h_abs, max(10.0 * _EPS / rtol, min(0.03, rtol ** 0.5))])
-    ints = np.array([1, 0, 0, 1], np.int64)
+    ints = np.array([1, 0, 0, 1, 1 if failed else 0], np.int64)
     return states, counts, real, ints, D, J, np.empty((n, n)), np.zeros(n, np.int64), \
         jac_factor, y, scratch, np.empty((2, _MAX_ORDER + 1, _MAX_ORDER + 1))
 
@@ -455,8 +474,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     t, h_abs, newton_tol = real[0], real[1], real[2]
     order, n_equal_steps, have_inv, i_out = ints[0], ints[1], ints[2] != 0, ints[3]
     chunk_end = counts[0] + chunk_nfev
-    status = 0
-    while i_out < n_out:
+    status = 6 if ints[4] else 0
+    while i_out < n_out and status == 0:
         if counts[0] > max_nfev:
             status = 4
             break
@@ -471,14 +490,15 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                 _change_d(D, order, max_step / h_abs, w, new_d)
             h_abs = max_step
             n_equal_steps = 0
-        elif h_abs < min_step:
+        elif h_abs < min_step:  # (a NaN step size is not clamped: it is too small below)
             _change_d(D, order, min_step / h_abs, w, new_d)
             h_abs = min_step
             n_equal_steps = 0
         current_jac = False
         too_small = False
+        failed = False
         while True:  # until a step is accepted
-            if h_abs < min_step:
+            if not h_abs >= min_step:  # NaN too: a step that cannot progress
                 too_small = True
                 break
             t_new = t + h_abs
@@ -503,17 +523,24 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
                     have_inv = True
                 converged, n_iter = _newton(rhs, t_new, y_predict, c, psi, inv, scale,
                                             newton_tol, prm, y_new, d, dy, f)
+                if n_iter < 0:
+                    failed = True
+                    break
                 counts[0] += n_iter
                 if not converged:
                     if current_jac:
                         break
-                    rhs(t_new, y_predict, prm, f)
-                    nf = _num_jac(rhs, t_new, y_predict, f, atol, jac_factor, prm, J,
-                                  jac_work)
+                    nf = -1 if rhs(t_new, y_predict, prm, f) else _num_jac(
+                        rhs, t_new, y_predict, f, atol, jac_factor, prm, J, jac_work)
+                    if nf < 0:
+                        failed = True
+                        break
                     counts[0] += 1 + nf
                     counts[1] += 1
                     have_inv = False
                     current_jac = True
+            if failed:
+                break
             if not converged:
                 h_abs *= 0.5
                 _change_d(D, order, 0.5, w, new_d)
@@ -530,6 +557,9 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             h_abs *= factor
             _change_d(D, order, factor, w, new_d)
             n_equal_steps = 0
+        if failed:
+            status = 6
+            break
         if too_small:
             status = 1
             break
@@ -561,6 +591,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
             break
     real[0], real[1] = t, h_abs
     ints[0], ints[1], ints[2], ints[3] = order, n_equal_steps, 1 if have_inv else 0, i_out
+    ints[4] = 1 if status == 6 else 0
     return status
 
 

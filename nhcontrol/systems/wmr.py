@@ -16,10 +16,11 @@ disturbance entering as τ − τd (Eq. 6 has ``+ B τd`` on the left)::
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Mapping
 
 import numpy as np
+from ..exceptions import ParameterError
 from ..kernel import kernel
 
 __all__ = [
@@ -115,6 +116,22 @@ class WMRParameters:
         else:
             factors = dict.fromkeys(PARAMETER_NAMES, factor)
         return WMRParameters(**{n: getattr(self, n) * factors[n] for n in PARAMETER_NAMES})
+
+    def with_values(self, values: Mapping[str, float]) -> "WMRParameters":
+        """These parameters with some replaced by name (``{"m": 4.4}``).
+
+        Raises
+        ------
+        ParameterError
+            An unknown name (the message lists the parameters).
+        ValueError
+            A value that is not finite and positive.
+        """
+        unknown = [k for k in values if k not in PARAMETER_NAMES]
+        if unknown:
+            raise ParameterError(f"the WMR has no parameter(s) {unknown}; its parameters: "
+                                 f"{', '.join(PARAMETER_NAMES)}")
+        return replace(self, **values)
 
     def sample(self, rng: np.random.Generator, uncertainty: float) -> "WMRParameters":
         """Draw true parameters uniformly within ±``uncertainty`` of these.
