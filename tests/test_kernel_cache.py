@@ -89,7 +89,42 @@ def test_self_check_notices_a_bypassed_hook():
         assert kernel._self_check() is not None
     finally:
         classes.insert(0, ours)
+    checked = caching.IndexDataCacheFile
+    caching.IndexDataCacheFile = checked.numba_class  # files read unchecked: uncached too
+    try:
+        assert "checks" in kernel._self_check()
+    finally:
+        caching.IndexDataCacheFile = checked
     assert kernel._self_check() is None
+
+
+@needs_cache
+def test_numba_reads_and_writes_cache_files_through_our_checks(tmp_path, monkeypatch):
+    """The private hooks: Cache makes its files with caching.IndexDataCacheFile (ours,
+    a subclass whose file methods are overridden), and its load and save are guarded."""
+    from numba.core import caching
+    numba_class = caching.IndexDataCacheFile.numba_class
+    assert caching.IndexDataCacheFile.__mro__[1] is numba_class
+    for name in ("_load_index", "_save_index", "_load_data", "_save_data", "_dump",
+                 "_data_path", "_open_for_write", "load", "save"):
+        assert callable(getattr(numba_class, name))
+    assert "IndexDataCacheFile" in caching.Cache.__init__.__code__.co_names
+    assert caching.FunctionCache.load_overload.nhcontrol
+    assert caching.FunctionCache.save_overload.nhcontrol
+    assert caching.FunctionCache(wmr.plant_rhs.py_func)._cache_file._checked
+    assert not caching.FunctionCache(_foreign)._cache_file._checked
+    # the payload after our tag and SHA-256 is numba's own index, which load() reads back
+    monkeypatch.setattr(kernel, "_CACHE_DIR", tmp_path / "ours")
+    ours = caching.IndexDataCacheFile(str(tmp_path / "ours"), "f-1.py311", "stamp")
+    theirs = numba_class(str(tmp_path / "theirs"), "f-1.py311", "stamp")
+    for f in (ours, theirs):
+        os.makedirs(f._cache_path)
+        f.save(("sig",), {"data": 1})
+    assert ours._checked
+    assert ours.load(("sig",)) == theirs.load(("sig",)) == {"data": 1}
+    for name in ("f-1.py311.nbi", "f-1.py311.1.nbc"):
+        assert (kernel._read_summed(tmp_path / "ours" / name)
+                == (tmp_path / "theirs" / name).read_bytes())
 
 
 @needs_cache
@@ -222,25 +257,30 @@ def _expected(offset):
     return kernel.wrap_angle.py_func(0.5 + offset)
 
 
-def _chmod_tree(root: Path, writable: bool) -> None:
-    """Directories 0777/0555, files 0666/0444 (0777: a non-root runner writes too)."""
-    dmode, fmode = (0o777, 0o666) if writable else (0o555, 0o444)
+def _chmod_tree(root: Path, writable: bool, uid: int | None = None) -> None:
+    """Directories 0755/0555, files 0644/0444; owned by ``uid`` (the runner) if given.
+
+    Writable by their owner only: a cache directory others can write is not used.
+    """
+    dmode, fmode = (0o755, 0o644) if writable else (0o555, 0o444)
     for dirpath, _, files in os.walk(root):
-        for f in files:
-            os.chmod(os.path.join(dirpath, f), fmode)
-        os.chmod(dirpath, dmode)
+        for path, mode in [*((os.path.join(dirpath, f), fmode) for f in files), (dirpath, dmode)]:
+            if uid is not None and os.stat(path).st_uid != uid:
+                os.chown(path, uid, uid)
+            os.chmod(path, mode)
 
 
 @functools.lru_cache(maxsize=1)
-def _runner() -> tuple[list[str], str] | None:
-    """A command prefix under which file modes hold, and its name; None if none works."""
+def _runner() -> tuple[list[str], str, int] | None:
+    """A command prefix under which file modes hold, its name and uid; None if none works."""
     if os.geteuid() != 0:
-        candidates = [([], "the current user")]
+        candidates = [([], "the current user", os.geteuid())]
     elif shutil.which("setpriv"):
         setpriv = shutil.which("setpriv")
         candidates = [([setpriv, "--bounding-set=-dac_override,-dac_read_search,-fowner",
-                        "--inh-caps=-all"], "root without CAP_DAC_OVERRIDE"),
-                      ([setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"], "nobody")]
+                        "--inh-caps=-all"], "root without CAP_DAC_OVERRIDE", 0),
+                      ([setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"], "nobody",
+                       65534)]
     else:
         return None
     probe = ("import numba, sys\n"
@@ -250,14 +290,14 @@ def _runner() -> tuple[list[str], str] | None:
     try:
         top.chmod(0o755)
         _ro(top / "ro")
-        for prefix, name in candidates:
+        for prefix, name, uid in candidates:
             try:
                 out = subprocess.run(prefix + [sys.executable, "-c", probe, str(top / "ro")],
                                      capture_output=True, text=True, timeout=60, cwd=top)
             except (OSError, subprocess.TimeoutExpired):
                 continue
             if out.returncode == 0 and out.stdout.strip() == "denied":
-                return prefix, name
+                return prefix, name, uid
     finally:
         shutil.rmtree(top, ignore_errors=True)
     return None
@@ -291,7 +331,7 @@ class Scenario:
         if numba:
             (top / "numba").mkdir()
             self.env["NUMBA_CACHE_DIR"] = str(top / "numba")
-        _chmod_tree(top, True)
+        _chmod_tree(top, True, _runner()[2])
         top.chmod(0o755)
         (top / "run.py").chmod(0o444)
         if not self.pkg_writable:
@@ -301,7 +341,7 @@ class Scenario:
         self.runs = []
 
     def run(self, how="kernels"):
-        prefix, _ = _runner()
+        prefix = _runner()[0]
         cmd = [sys.executable, str(self.top / "run.py"), str(self.site), how]
         out = subprocess.run(prefix + cmd, capture_output=True, text=True, env=self.env,
                              cwd=self.top, timeout=300)
@@ -314,9 +354,9 @@ class Scenario:
     def edit_callee(self):
         """The 'upgrade': change one constant (and the file size) of the callee."""
         path = self.site / "nhcontrol" / _CALLEE
-        os.chmod(path, 0o666)
+        os.chmod(path, 0o644)
         path.write_text(_CALLEE_SRC.replace("return 1.0", "return 2.25"))
-        os.chmod(path, 0o666 if self.pkg_writable else 0o444)
+        os.chmod(path, 0o644 if self.pkg_writable else 0o444)
 
     def sequence(self):
         if self.base is None:  # uncached: the full import, then an edit
@@ -424,8 +464,7 @@ def test_unwritable_numba_cache_dir_is_said_once(scenarios):
         for w in caught:
             print(w.category.__name__, "|", w.message)
         """)
-    prefix, _ = _runner()
-    out = subprocess.run(prefix + [sys.executable, "-c", code], capture_output=True, text=True,
+    out = subprocess.run(_runner()[0] + [sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, cwd=s.top, timeout=120)
     assert out.returncode == 0, out.stderr
     lines = [line for line in out.stdout.splitlines() if line.startswith("CompileCacheWarning")]

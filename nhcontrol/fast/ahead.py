@@ -14,6 +14,9 @@ loads the result from the cache.
 - A helper that fails or is killed costs only its time: the waiting process
   then compiles the integrator itself, as it would without a helper.
 - With one core, caching off, or in the helper itself, nothing starts.
+- The helper imports ``nhcontrol.kernel`` as every process does, so it
+  writes into the same private, checked cache (``docs/performance.md``,
+  "The compile cache"); its lock file is the user's own (0600).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ _HELPER = """\
 import os, sys, types
 lock, package = sys.argv[1], sys.argv[2]
 try:
-    fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
 except OSError:
     sys.exit(0)
 try:

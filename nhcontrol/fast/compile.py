@@ -16,21 +16,25 @@ block's kernel vector a slice of it.
 Caching: when every kernel is importable from a module file and a cache
 directory exists (:func:`nhcontrol.kernel.cache_dir`), the source is written
 to ``<cache>/loops/nhcontrol_loop_<digest>.py`` and numba caches it there.
-The digest covers the generated text, the whole package's sources and the
-sources of any other module a kernel comes from, so a changed kernel always
-gets a new file: a cached loop is never stale. Kernels defined in a notebook
-or a function (``__main__``, ``<locals>``) are compiled in memory, uncached.
+The digest covers the generated text, the whole package's sources, numba's
+version and the code the kernels reach in other modules
+(:func:`nhcontrol.kernel.sources_digest`: the kernels' files and those of
+every function they call, transitively), so a changed kernel or helper
+always gets a new file: a cached loop is never stale. The module is run from
+the text generated in the process, never from the file (a damaged file is
+written again, with a warning). Kernels defined in a notebook or a function
+(``__main__``, ``<locals>``) are compiled in memory, uncached.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib
-import importlib.util
 import os
 import sys
 import tempfile
 import types
+import warnings
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,17 +65,20 @@ class LoopModule:
     path : str or None
         The module's file (None: compiled in memory, cannot be shipped to
         another process).
+    text : str
+        The module's source, as generated (what runs, in every process).
     """
 
     module: types.ModuleType
     path: str | None
+    text: str
 
     def __reduce__(self):
         if self.path is None:
             raise KernelError("this loop has kernels defined in a notebook or a function "
                               "(compiled in memory): run it on threads, not processes, or "
                               "define the kernels in an importable module")
-        return (_reload, (self.path, self.module.__name__))
+        return (_reload, (self.path, self.module.__name__, self.text))
 
 
 @dataclass(frozen=True)
@@ -404,7 +411,7 @@ def compile_loop(loop, position=("plant_x", "plant_y")) -> tuple[LoopModule, lis
                         f"(in memory, id {id(fn)})")
     cacheable = all(names.values()) and _loops_dir() is not None
     wiring = _generate(loop, blocks, refs, pos, cacheable, loop.isdtime(strict=True))
-    digest = _digest(wiring, [names[k][0] for k in names if names[k]])
+    digest = _digest(wiring, kernels.values())
     if digest not in _MEMO:
         _MEMO[digest] = _module(f"nhcontrol_loop_{digest[:20]}", wiring, kernels, cacheable)
     _BUILT[loop] = (position, _MEMO[digest], blocks)  # a built loop's wiring is fixed
@@ -416,8 +423,8 @@ def _module(modname: str, text: str, kernels: dict, cacheable: bool) -> LoopModu
     if cacheable:
         path = _loops_dir() / f"{modname}.py"
         _write(path, text)
-        return LoopModule(_load_file(str(path), modname), str(path))
-    return LoopModule(_exec(text, modname, kernels), None)
+        return LoopModule(_load_file(str(path), modname, text), str(path), text)
+    return LoopModule(_exec(text, modname, kernels), None, text)
 
 
 def compile_ode(fun) -> LoopModule:
@@ -439,19 +446,18 @@ def compile_ode(fun) -> LoopModule:
                       "    d = K_rhs(t, y, prm)", "    for i in range(dy.shape[0]):",
                       "        dy[i] = d[i]", "", "",
                       _decorator(cacheable, "BOX_SIGNATURE"), "def box(y):", "    return 0.0", ""])
-    digest = _digest(text, [where[0]] if where else [])
+    digest = _digest(text, [fun])
     if digest not in _MEMO:
         _MEMO[digest] = _module(f"nhcontrol_ode_{digest[:20]}", text, {"K_rhs": fun}, cacheable)
     return _MEMO[digest]
 
 
-def _digest(text: str, modules) -> str:
+def _digest(text: str, kernels) -> str:
+    """A generated module's name: its text, the package, numba and the code the kernels reach."""
     h = hashlib.sha256(text.encode())
     h.update(_kernel.package_stamp().encode())
     h.update(numba.__version__.encode())
-    for name in sorted(set(modules)):
-        if not name.startswith("nhcontrol."):  # the package is in its stamp
-            h.update(Path(sys.modules[name].__file__).read_bytes())
+    h.update(_kernel.sources_digest(kernels).encode())
     return h.hexdigest()
 
 
@@ -468,13 +474,27 @@ def _loops_dir() -> Path | None:
 
 
 def _write(path: Path, text: str) -> Path:
-    """Write once, atomically (concurrent processes may race to write the same file)."""
-    if path.exists() and path.read_text() == text:
+    """Write once, atomically (concurrent processes may race to write the same file).
+
+    A file of that name with other bytes is damaged (its name is the digest
+    of its text): it is written again, with a warning.
+    """
+    data = text.encode()
+    try:
+        old = path.read_bytes()
+    except FileNotFoundError:
+        old = None
+    except OSError:
+        old = b""
+    if old == data:
         return path
+    if old is not None:
+        warnings.warn(f"nhcontrol: the generated module {path} is damaged (not as generated); "
+                      "written again", _kernel.CompileCacheWarning, stacklevel=4)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".py")
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -482,18 +502,30 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
-def _reload(path: str, modname: str) -> LoopModule:
-    """A :class:`LoopModule` in another process: load the cached file."""
-    return LoopModule(_load_file(path, modname), path)
+def _reload(path: str, modname: str, text: str) -> LoopModule:
+    """A :class:`LoopModule` in another process: its text, written to this process's cache."""
+    loops = _loops_dir()
+    where = loops / Path(path).name if loops is not None else Path(path)
+    _write(where, text)
+    return LoopModule(_load_file(str(where), modname, text), str(where), text)
 
 
-def _load_file(path: str, modname: str) -> types.ModuleType:
+def _load_file(path: str, modname: str, text: str) -> types.ModuleType:
+    """Run ``text`` as the module ``modname`` of file ``path`` (numba caches it by that file).
+
+    The text, not the file, is what runs: no bytecode cache, nothing read
+    back from the directory.
+    """
     if modname in sys.modules:
         return sys.modules[modname]
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
+    mod = types.ModuleType(modname)
+    mod.__file__ = path
     sys.modules[modname] = mod
-    spec.loader.exec_module(mod)
+    try:
+        exec(compile(text, path, "exec"), mod.__dict__)  # noqa: S102 - our own generated code
+    except BaseException:
+        del sys.modules[modname]
+        raise
     return mod
 
 
