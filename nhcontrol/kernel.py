@@ -156,7 +156,10 @@ def _unsafe(path: Path) -> str | None:
         return None
     uid = os.getuid()
     for where, owners in ((path, {uid}), (path.parent, {uid, 0})):
-        st = where.stat()
+        try:
+            st = where.stat()
+        except OSError as exc:
+            return f"{where}: {exc.strerror or exc}"
         if where != path and st.st_mode & stat.S_ISVTX:
             continue
         if st.st_uid not in owners:
@@ -477,6 +480,7 @@ def _file_class(base):
             return overloads if stamp == self._stamp() else {}
 
         def _save_index(self, overloads):
+            self._stamp()
             if not self._checked:
                 return super()._save_index(overloads)
             self._write_summed(self._index_path, pickle.dumps(self._version, protocol=-1)
@@ -527,7 +531,7 @@ def _discard(cache_file, exc: Exception, saving: bool) -> None:
 
 
 def _guarded(method, saving: bool):
-    """``Cache.load_overload`` or ``save_overload``: in cache_dir(), a failure discards the entry."""
+    """``Cache.load_overload`` or ``save_overload``: a failure in cache_dir() discards."""
     if getattr(method, "nhcontrol", False):  # this module imported again
         method = method.__wrapped__
 

@@ -113,6 +113,7 @@ def stand_in(tmp_path):
         "import os\n"
         "def integrator():\n"
         f"    assert os.path.exists({str(tmp_path / 'lock')!r})  # held while compiling\n"
+        f"    assert os.stat({str(tmp_path / 'lock')!r}).st_mode & 0o077 == 0  # the user's own\n"
         f"    open({str(mark)!r}, 'w').write('yes')\n")
     return SimpleNamespace(pkg=pkg, mark=mark, lock=tmp_path / "lock")
 

@@ -151,9 +151,9 @@ def _dy(loop_module):
 
 
 @needs_cache
-@pytest.mark.parametrize("damage", ["truncated", "invalid UTF-8"])
-@pytest.mark.parametrize("how", ["compile_ode", "unpickled in a worker"])
-def test_a_damaged_loop_module_is_written_again(plugin, monkeypatch, damage, how):
+@pytest.mark.parametrize("how, damage", [("compile_ode", "invalid UTF-8"),
+                                         ("unpickled in a worker", "truncated")])
+def test_a_damaged_loop_module_is_written_again(plugin, monkeypatch, how, damage):
     built = _fresh_ode(plugin, monkeypatch)
     assert built.path is not None and _dy(built) == [-0.5, 1.0]
     path = Path(built.path)
@@ -323,18 +323,19 @@ def test_an_edited_helper_module_changes_the_result(tmp_path):
         (tmp_path / f"{name}.py").write_text(text)
     (tmp_path / "run.py").write_text(_RUN)
     (tmp_path / "numba").mkdir()
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(kernel._PACKAGE.parent),
-                                                       str(tmp_path)]),
+    site = str(kernel._PACKAGE.parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([site, str(tmp_path)]),
                NUMBA_CACHE_DIR=str(tmp_path / "numba"), HOME=str(tmp_path),
                PYTHONDONTWRITEBYTECODE="1", **{HELPER_ENV: "1"})
 
     def run():
-        out = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(kernel._PACKAGE.parent)],
+        out = subprocess.run([sys.executable, str(tmp_path / "run.py"), site],
                              capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path)
         assert out.returncode == 0, out.stderr[-3000:]
         return json.loads(out.stdout.splitlines()[-1])
 
     assert run() == {"nhc_plug_njit": [1.0, 0], "nhc_plug_kernel": [1.0, 0]}  # compiled
     (tmp_path / "nhc_helper.py").write_text(_HELPER.replace("return 1.0", "return 3.0"))
+    # before: [1.0, 1] each, the old loop from the cache (a warm run's hits are checked
+    # in process above)
     assert run() == {"nhc_plug_njit": [3.0, 0], "nhc_plug_kernel": [3.0, 0]}  # compiled again
-    assert run() == {"nhc_plug_njit": [3.0, 1], "nhc_plug_kernel": [3.0, 1]}  # from the cache

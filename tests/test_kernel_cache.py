@@ -464,8 +464,8 @@ def test_unwritable_numba_cache_dir_is_said_once(scenarios):
         for w in caught:
             print(w.category.__name__, "|", w.message)
         """)
-    out = subprocess.run(_runner()[0] + [sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, cwd=s.top, timeout=120)
+    out = subprocess.run(_runner()[0] + [sys.executable, "-c", code], capture_output=True,
+                         text=True, env=env, cwd=s.top, timeout=120)
     assert out.returncode == 0, out.stderr
     lines = [line for line in out.stdout.splitlines() if line.startswith("CompileCacheWarning")]
     assert len(lines) == 1, out.stdout
