@@ -149,8 +149,9 @@ def _unsafe(path: Path) -> str | None:
 
     Numba's files are pickles: whoever writes them runs code in this
     process. ``path`` must be this user's, its parent this user's or root's,
-    and neither writable by group or others, except a sticky parent (like
-    ``/tmp``). Without POSIX owners (Windows), not checked.
+    and neither writable by others, nor by a group other than the user's
+    private one, except a sticky parent (like ``/tmp``). Without POSIX owners
+    (Windows), not checked.
     """
     if not hasattr(os, "getuid"):
         return None
@@ -164,9 +165,23 @@ def _unsafe(path: Path) -> str | None:
             continue
         if st.st_uid not in owners:
             return f"{where} belongs to uid {st.st_uid}"
-        if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        if st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP
+                                          and not _private_group(st.st_gid)):
             return f"{where} is writable by other users (mode {stat.S_IMODE(st.st_mode):o})"
     return None
+
+
+def _private_group(gid: int) -> bool:
+    """``gid`` is this user's own group, with no other members (a user private group, whose
+    umask 002 makes every folder group-writable)."""
+    if gid != os.getgid():
+        return False
+    try:
+        import grp
+        import pwd
+        return set(grp.getgrgid(gid).gr_mem) <= {pwd.getpwuid(os.getuid()).pw_name}
+    except (ImportError, KeyError):
+        return False
 
 
 def _prune(chosen: Path, now: float | None = None) -> None:

@@ -221,7 +221,11 @@ def test_a_sticky_parent_is_fine_and_none_left_runs_uncached(tmp_path):
     chosen, notes = _choose(tmp_path, sticky)
     assert (chosen, notes) == (sticky / _NAME, [])
     assert _mode(chosen) == 0o700
-    chosen.chmod(0o770)  # group-writable: refused, and so are the others below
+    chosen.chmod(0o770)  # writable by a group with other members: refused, as the others below
+    if os.geteuid() == 0:
+        os.chown(chosen, -1, 4321)
+    elif kernel._private_group(chosen.stat().st_gid):
+        pytest.skip("no group other than the user's private one to give the directory")
     for base in (tmp_path / "pkg" / "__pycache__", tmp_path / "user"):
         (base / _NAME).mkdir(parents=True)
         (base / _NAME).chmod(0o777)
@@ -339,3 +343,15 @@ def test_an_edited_helper_module_changes_the_result(tmp_path):
     # before: [1.0, 1] each, the old loop from the cache (a warm run's hits are checked
     # in process above)
     assert run() == {"nhc_plug_njit": [3.0, 0], "nhc_plug_kernel": [3.0, 0]}  # compiled again
+
+
+@pytest.mark.skipif(not hasattr(os, "getuid"), reason="POSIX owners and modes")
+def test_a_directory_writable_by_the_users_private_group_is_used(tmp_path):
+    """umask 002 with a user private group makes every folder group-writable: not a risk."""
+    if not kernel._private_group(os.getgid()):
+        pytest.skip("the user's group has other members")
+    base = tmp_path / "upg"
+    (base / _NAME).mkdir(parents=True)
+    base.chmod(0o775)
+    (base / _NAME).chmod(0o770)
+    assert _choose(tmp_path, base) == (base / _NAME, [])
