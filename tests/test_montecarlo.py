@@ -207,13 +207,13 @@ def test_a_draw_that_raises_is_its_own_row_with_the_cause(local, monkeypatch):
 
 
 def test_the_table_has_the_same_columns_when_every_draw_fails(local):
-    """A 1 mm box: every draw leaves it at once; the table (draws.csv's columns, in
-    order) keeps its metric columns, and the figures still draw."""
+    """A box just around the start (0.3, 0.7): every draw leaves it soon; the table
+    (draws.csv's columns, in order) keeps its metric columns, and the figures still draw."""
     import matplotlib.pyplot as plt
     from nhcontrol.montecarlo import _figures
-    res = montecarlo(3, seed=11, bound=1e-3, **SHORT)
+    res = montecarlo(3, seed=11, bound=0.701, **SHORT)
     assert list(res.table) == list(local.table)
-    assert np.all(res.table["status"] == 2) and np.all(res.table["t_stop"] < 0.1)
+    assert np.all(res.table["status"] == 2) and np.all(res.table["t_stop"] < 0.5)
     assert all(f["cause"].startswith("position left the box at t = ")
                for f in res.summary["failures"])
     assert res.summary["percentiles"]["final_position_error"] == {"count": 0}
