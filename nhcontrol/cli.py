@@ -4,24 +4,37 @@ Errors a user can cause (bad values, violated conditions, a diverging run)
 print one line to stderr and exit with status 2, never a traceback. Ctrl-C
 prints one line and exits with status 130; a failing disk one line and 1.
 Each writing command writes one result set (:func:`nhcontrol.io.result_set`).
+A plugin that cannot be registered is one warning line, and the command runs.
+
+Only the command being run is imported and given its full parser, so
+``nhcontrol --version`` and ``nhcontrol --help`` import no block (nothing
+of python-control, numba, matplotlib or dask) and answer at once.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+import warnings
 
 from . import __version__
-from .commands import analyze, montecarlo, reproduce, simulate
-from .commands.args import SIGNED_OPTIONS
-from .exceptions import SimulationError
+from .exceptions import PluginWarning, SimulationError
 
-#: The sub-commands, each a module with ``add_parser(subparsers)`` and ``run(args) -> int``.
-COMMANDS = {"simulate": simulate, "montecarlo": montecarlo, "analyze": analyze,
-            "reproduce": reproduce}
+#: The sub-commands and their one-line help. Each is the module ``nhcontrol.commands.NAME``
+#: with ``add_parser(subparsers)`` and ``run(args) -> int``, imported only to run it (its
+#: options read the registries, which import the blocks).
+COMMANDS = {"simulate": "simulate one closed-loop run",
+            "montecarlo": "Monte Carlo robustness study (fast compiled path)",
+            "analyze": "linearized HGO poles, closed-loop Hurwitz checks and margins",
+            "reproduce": "reproduce the paper's figures and tables",
+            "plugins": "list the registered blocks, where each came from, and the plugins "
+                       "that failed to load"}
+
 
 def _join_signed(argv: list[str]) -> list[str]:
     """``--x0 -3,2,-60`` → ``--x0=-3,2,-60`` so argparse does not read a flag."""
+    from .commands.args import SIGNED_OPTIONS
     out, i = [], 0
     while i < len(argv):
         if argv[i] in SIGNED_OPTIONS and i + 1 < len(argv):
@@ -33,6 +46,12 @@ def _join_signed(argv: list[str]) -> list[str]:
     return out
 
 
+def _command(argv: list[str]) -> str | None:
+    """The sub-command ``argv`` names: its first word (the main options take no value)."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in COMMANDS else None
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (``prog: error: ...``) and exit status 2."""
 
@@ -40,27 +59,44 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands=tuple(COMMANDS)) -> argparse.ArgumentParser:
+    """The parser, with the full parsers of ``commands``; the others are their name and
+    help line only (``nhcontrol --help`` lists every command)."""
     parser = OneLineParser(
         prog="nhcontrol",
         description="Robust output-feedback control of a wheeled mobile robot "
                     "(Rabbani et al., Sensors 2024).")
     parser.add_argument("--version", action="version", version=f"nhcontrol {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
-    for module in COMMANDS.values():
-        module.add_parser(sub).set_defaults(run=module.run)
+    for name, help_line in COMMANDS.items():
+        if name in commands:
+            module = importlib.import_module(f"{__package__}.commands.{name}")
+            module.add_parser(sub).set_defaults(run=module.run)
+        else:
+            sub.add_parser(name, help=help_line)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _command(argv)
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_plugin_warning(shown)
     try:
-        args = parser.parse_args(_join_signed(list(sys.argv[1:] if argv is None else argv)))
-    except SystemExit as exc:  # --help, --version, a usage error: argparse printed it
-        return exc.code
-    if args.command is None:
-        parser.print_help()
-        return 0
+        parser = build_parser(() if command is None else (command,))
+        try:
+            args = parser.parse_args(argv if command is None else _join_signed(argv))
+        except SystemExit as exc:  # --help, --version, a usage error: argparse printed it
+            return exc.code
+        if args.command is None:
+            parser.print_help()
+            return 0
+        return _run(args)
+    finally:
+        warnings.showwarning = shown
+
+
+def _run(args) -> int:
     try:
         return args.run(args)
     except (ValueError, SimulationError) as exc:
@@ -72,6 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # the disk, not the user: full, gone, permissions changed
         print(f"nhcontrol {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def _one_line_plugin_warning(shown):
+    """``warnings.showwarning`` that prints a skipped plugin as one line, others as ``shown``."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, PluginWarning):
+            print(f"nhcontrol: warning: {message}", file=sys.stderr if file is None else file)
+        else:
+            shown(message, category, filename, lineno, file, line)
+    return show
 
 
 def _one_line(exc: BaseException) -> str:

@@ -5,7 +5,7 @@ one line and exit status 2); a run that fails is a :class:`SimulationError`.
 """
 
 __all__ = ["SimulationError", "ConditionWarning", "RegistryError", "ParameterError",
-           "KernelError"]
+           "KernelError", "PluginWarning"]
 
 
 class SimulationError(RuntimeError):
@@ -26,3 +26,7 @@ class ParameterError(ValueError):
 
 class KernelError(ValueError):
     """A compiled kernel whose signature does not fit its block kind, or a block without one."""
+
+
+class PluginWarning(RuntimeWarning):
+    """An installed plugin (an entry point) that could not be registered, and was skipped."""

@@ -32,7 +32,8 @@ __all__ = ["register_controller", "register_estimator", "register_reference",
 
 
 def _checked(registry, entry, replace: bool, probe: Callable[[], None]):
-    previous = registry._entries.get(entry.name) if replace else None
+    registry.check_name(entry.name)  # first: "-rf" or "a b" could never be selected
+    previous = registry[entry.name] if replace and entry.name in registry else None
     registry.register(entry, replace=replace)
     try:
         probe()

@@ -1,4 +1,4 @@
-"""Registries of the controllers, estimators, references and systems a loop is built from.
+"""Registries of the controllers, estimators, references, systems and actuators of a loop.
 
 One registry per kind, like SciPy's ``solve_ivp`` ``METHODS`` dict: every
 place that offers a choice (:func:`nhcontrol.simulate`,
@@ -15,10 +15,18 @@ one registration. Users register at run time with the checked functions of
                                  gains=lambda kind, eps: {...}, help="my observer")
     nhcontrol.simulate("circle", estimator="mine")
 
-Installed packages contribute blocks through entry points in the groups
-``nhcontrol.controllers``, ``nhcontrol.estimators``, ``nhcontrol.references``
-and ``nhcontrol.systems``; each entry point names an entry object (or a
-function returning one), registered when the registry is first read.
+Names are Python identifiers (``--estimator NAME`` takes them). Each
+registry is complete when first read: it imports the modules of its
+built-in entries first, then registers the installed packages' blocks,
+entry points in the groups ``nhcontrol.controllers``,
+``nhcontrol.estimators``, ``nhcontrol.references``, ``nhcontrol.systems``
+and ``nhcontrol.actuators``. Each entry point names an entry object (or a
+function returning one); one that cannot be registered (its module missing,
+not an entry, an entry of another group, a factory that raises, a name
+taken) is skipped with one :class:`~nhcontrol.exceptions.PluginWarning`
+naming its distribution and entry point, and the rest work.
+:meth:`Registry.origin` tells where an entry came from and
+:attr:`Registry.failures` what was skipped; ``nhcontrol plugins`` lists both.
 
 Each entry carries its block factory, its defaults (the ones the scenarios
 use), its gain validation (the blocks apply it to ``params=`` overrides
@@ -28,14 +36,19 @@ too), its command-line name and help, and, through its blocks
 
 from __future__ import annotations
 
+import importlib
+import re
+import sys
+import threading
+import warnings
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any, Callable, Generic, Iterator, Mapping, TypeVar
 
-from .exceptions import RegistryError
+from .exceptions import PluginWarning, RegistryError
 
-__all__ = ["Registry", "ControllerEntry", "EstimatorEntry", "ReferenceEntry", "SystemEntry",
-           "ActuatorEntry", "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "ACTUATORS"]
+__all__ = ["Registry", "PluginFailure", "ControllerEntry", "EstimatorEntry", "ReferenceEntry",
+           "SystemEntry", "ActuatorEntry", "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS",
+           "ACTUATORS", "REGISTRIES"]
 
 E = TypeVar("E")
 
@@ -181,56 +194,170 @@ class SystemEntry:
     model: Callable[[], Any] | None = None
 
 
+@dataclass(frozen=True)
+class PluginFailure:
+    """An entry point that was not registered (:attr:`Registry.failures`).
+
+    Attributes
+    ----------
+    group : str
+        Its entry-point group.
+    entry_point : str
+        ``name = value`` as its distribution declares it; empty when the
+        distribution's entry points could not be read at all.
+    distribution : str
+        The distribution's name and version.
+    reason : str
+        One line: the error loading it, or why its object is not an entry.
+    """
+
+    group: str
+    entry_point: str
+    distribution: str
+    reason: str
+
+    def __str__(self) -> str:
+        what = f"entry point {self.entry_point}" if self.entry_point else "the entry points"
+        return f"{what} of {self.distribution} (group {self.group}): {self.reason}"
+
+
 class Registry(Generic[E], Mapping[str, E]):
     """Named entries of one kind; an unknown name is an error listing the registered ones.
+
+    The first read (a look-up, ``in``, iteration, ``len``) imports the
+    modules that register the built-in entries (``builtins``), then the
+    installed plugins (entry points of ``group``): the registry is complete
+    however little of the package was imported. A plugin that cannot be
+    registered is skipped with one :class:`~nhcontrol.exceptions.PluginWarning`
+    naming its distribution and entry point, and kept in :attr:`failures`.
 
     Parameters
     ----------
     kind : str
-        ``"controller"``, ``"estimator"``, ``"reference"`` or ``"system"``.
+        ``"controller"``, ``"estimator"``, ``"reference"``, ``"system"`` or ``"actuator"``.
     entry_type : type
         The entry class this registry holds.
     group : str
         Entry-point group read on first use.
+    builtins : sequence of str
+        Modules whose import registers the built-in entries.
     """
 
-    def __init__(self, kind: str, entry_type: type, group: str):
+    def __init__(self, kind: str, entry_type: type, group: str, builtins: tuple[str, ...] = ()):
         self.kind, self.entry_type, self.group = kind, entry_type, group
+        self.builtins = tuple(builtins)
         self._entries: dict[str, E] = {}
-        self._plugins_loaded = False
+        self._origins: dict[str, str] = {}
+        self._failures: list[PluginFailure] = []
+        self._loaded = False
 
     def register(self, entry: E, replace: bool = False) -> E:
-        """Add ``entry``; a name registered before is an error unless ``replace``."""
-        if not isinstance(entry, self.entry_type):
-            raise RegistryError(f"a {self.kind} registration needs a "
-                                f"{self.entry_type.__name__}, got {type(entry).__name__}")
-        name = entry.name
-        if not (isinstance(name, str) and name.isidentifier() or _is_cli_name(name)):
-            raise RegistryError(f"{self.kind} name must be a word (letters, digits, _ or -), "
-                                f"got {name!r}")
-        if name in self._entries and not replace:
-            raise RegistryError(f"{self.kind} {name!r} is already registered; pass "
-                                f"replace=True to replace it")
-        self._entries[name] = entry
-        return entry
+        """Add ``entry``; a name registered before is an error unless ``replace``.
+
+        A registration from outside the package first reads the built-in
+        entries and the plugins, so its name is checked against them.
+
+        Raises
+        ------
+        RegistryError
+            ``entry`` is not of this registry's entry type, its name is not a
+            Python identifier, or the name is taken.
+        """
+        module = _registering_module()
+        builtin = module.partition(".")[0] == __package__
+        if not builtin:
+            self._load()
+        return self._add(entry, replace, f"built-in ({module})" if builtin
+                         else f"registered at run time ({module})")
+
+    def check_name(self, name) -> None:
+        """Refuse a name that is not a Python identifier (``--estimator NAME`` could not take
+        ``-rf``, nor a keyword argument ``a b``)."""
+        if not (isinstance(name, str) and name.isidentifier()):
+            raise RegistryError(f"{self.kind} name must be a Python identifier (letters, digits "
+                                f"and _, not starting with a digit), got {name!r}")
 
     def unregister(self, name: str) -> None:
         """Remove ``name`` (tests and notebooks that register temporary blocks)."""
         self[name]  # noqa: B018 - the error for unknown names
-        del self._entries[name]
+        del self._entries[name], self._origins[name]
 
-    def _load_plugins(self) -> None:
-        if self._plugins_loaded:
+    def origin(self, name: str) -> str:
+        """Where entry ``name`` came from: ``built-in (module)``, ``plugin DIST VERSION (entry
+        point NAME = VALUE)`` or ``registered at run time (module)``."""
+        self[name]  # noqa: B018 - the error for unknown names
+        return self._origins[name]
+
+    @property
+    def failures(self) -> tuple[PluginFailure, ...]:
+        """The plugins of this registry's group that were skipped, in the order read."""
+        self._load()
+        return tuple(self._failures)
+
+    def _add(self, entry: E, replace: bool, origin: str) -> E:
+        if not isinstance(entry, self.entry_type):
+            raise RegistryError(f"a {self.kind} registration needs a "
+                                f"{self.entry_type.__name__}, got {type(entry).__name__}")
+        self.check_name(entry.name)
+        if entry.name in self._entries and not replace:
+            raise RegistryError(f"{self.kind} {entry.name!r} is already registered; pass "
+                                f"replace=True to replace it")
+        self._entries[entry.name] = entry
+        self._origins[entry.name] = origin
+        return entry
+
+    def _load(self) -> None:
+        """Once: import the built-in entries' modules, then register the plugins.
+
+        Reads while a built-in module is being imported (in this thread) see
+        the entries so far, so loading never starts from inside an import.
+        """
+        if self._loaded or getattr(_IMPORTING, "depth", 0):
             return
-        self._plugins_loaded = True
-        for ep in metadata.entry_points(group=self.group):
-            obj = ep.load()
-            entry = obj() if callable(obj) and not isinstance(obj, self.entry_type) else obj
-            if entry.name not in self._entries:
-                self.register(entry)
+        with _LOCK:
+            if self._loaded:
+                return
+            _IMPORTING.depth = getattr(_IMPORTING, "depth", 0) + 1
+            try:
+                for module in self.builtins:
+                    importlib.import_module(module)
+            finally:
+                _IMPORTING.depth -= 1
+            self._loaded = True  # before the plugins: their modules may read this registry
+            for dist, point, error in _entry_points(self.group):
+                try:
+                    if error is not None:
+                        raise error
+                    self._add(self._plugin_entry(point), False,
+                              f"plugin {dist} (entry point {point.name} = {point.value})")
+                except Exception as exc:  # noqa: BLE001 - whatever a broken package raises
+                    self._skip(dist, point, exc)
+
+    def _plugin_entry(self, point) -> E:
+        """The entry an entry point names: an entry object, or a function returning one."""
+        obj = point.load()
+        if callable(obj) and not isinstance(obj, self.entry_type):
+            try:
+                obj = obj()
+            except Exception as exc:  # noqa: BLE001
+                raise RegistryError(f"its factory raised {type(exc).__name__}: {exc}") from exc
+        if not isinstance(obj, self.entry_type):
+            kind = type(obj).__name__
+            groups = [r.group for r in REGISTRIES if isinstance(obj, r.entry_type)]
+            raise RegistryError(f"its object has type {kind}, not {self.entry_type.__name__}"
+                                + (f"; a {kind} belongs in group {groups[0]}" if groups else ""))
+        return obj
+
+    def _skip(self, dist: str, point, exc: Exception) -> None:
+        reason = str(exc) if isinstance(exc, RegistryError) else f"{type(exc).__name__}: {exc}"
+        failure = PluginFailure(self.group, f"{point.name} = {point.value}" if point else "",
+                                dist, " ".join(reason.split()))
+        self._failures.append(failure)
+        _, level = _caller((__name__,))  # the warning points at the code that read
+        warnings.warn(f"skipped {failure}", PluginWarning, stacklevel=level)
 
     def __getitem__(self, name: str) -> E:
-        self._load_plugins()
+        self._load()
         try:
             return self._entries[name]
         except (KeyError, TypeError):
@@ -238,15 +365,15 @@ class Registry(Generic[E], Mapping[str, E]):
                                 f"{', '.join(self._entries)}") from None
 
     def __contains__(self, name) -> bool:
-        self._load_plugins()
+        self._load()
         return name in self._entries
 
     def __iter__(self) -> Iterator[str]:
-        self._load_plugins()
+        self._load()
         return iter(list(self._entries))
 
     def __len__(self) -> int:
-        self._load_plugins()
+        self._load()
         return len(self._entries)
 
     def help(self) -> str:
@@ -254,17 +381,64 @@ class Registry(Generic[E], Mapping[str, E]):
         return "; ".join(f"{n}: {e.help}" if e.help else n for n, e in self.items())
 
 
-def _is_cli_name(name) -> bool:
-    return isinstance(name, str) and name != "" and all(c.isalnum() or c in "_-" for c in name)
+#: Built-in loading is serialized; its depth per thread stops reads inside it from loading.
+_LOCK = threading.RLock()
+_IMPORTING = threading.local()
 
 
-CONTROLLERS: Registry[ControllerEntry] = Registry("controller", ControllerEntry,
-                                                  "nhcontrol.controllers")
-ESTIMATORS: Registry[EstimatorEntry] = Registry("estimator", EstimatorEntry,
-                                                "nhcontrol.estimators")
-REFERENCES: Registry[ReferenceEntry] = Registry("reference", ReferenceEntry,
-                                                "nhcontrol.references")
-SYSTEMS: Registry[SystemEntry] = Registry("system", SystemEntry, "nhcontrol.systems")
+def _registering_module() -> str:
+    """The module registering: the first caller outside this module and ``nhcontrol.plugins``."""
+    frame, _ = _caller((__name__, f"{__package__}.plugins"))
+    return (frame.f_globals.get("__name__") if frame is not None else None) or "?"
+
+
+def _caller(skip: tuple[str, ...]):
+    """The first frame up the stack outside the modules ``skip``, and its ``stacklevel``
+    as seen from the function calling this one."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_globals.get("__name__") in skip:
+        frame, level = frame.f_back, level + 1
+    return frame, level
+
+
+def _entry_points(group: str):
+    """``(distribution, entry point, error)`` for ``group``, read per distribution.
+
+    One distribution per name, the first on ``sys.path`` (as
+    :func:`importlib.metadata.entry_points`); a distribution whose entry
+    points cannot be read is one ``(distribution, None, error)``, and the
+    others still count.
+    """
+    from importlib import metadata  # a tenth of a second: only when a registry is read
+
+    seen = set()
+    for dist in metadata.distributions():
+        label = "a distribution"
+        try:
+            name = dist.metadata["Name"] or "?"
+            label = f"{name} {dist.version}"
+            key = re.sub(r"[-_.]+", "-", name).lower()
+            if key in seen:
+                continue
+            seen.add(key)
+            points = list(dist.entry_points.select(group=group))
+        except Exception as exc:  # noqa: BLE001 - a malformed METADATA or entry_points.txt
+            yield label, None, exc
+            continue
+        for point in points:
+            yield label, point, None
+
+
+CONTROLLERS: Registry[ControllerEntry] = Registry(
+    "controller", ControllerEntry, "nhcontrol.controllers",
+    builtins=("nhcontrol.blocks.bsmc", "nhcontrol.blocks.backstepping"))
+ESTIMATORS: Registry[EstimatorEntry] = Registry(
+    "estimator", EstimatorEntry, "nhcontrol.estimators", builtins=("nhcontrol.blocks.estimators",))
+REFERENCES: Registry[ReferenceEntry] = Registry(
+    "reference", ReferenceEntry, "nhcontrol.references", builtins=("nhcontrol.scenarios",))
+SYSTEMS: Registry[SystemEntry] = Registry(
+    "system", SystemEntry, "nhcontrol.systems",
+    builtins=("nhcontrol.blocks.plant", "nhcontrol.blocks.derived"))
 
 
 @dataclass(frozen=True)
@@ -288,4 +462,8 @@ class ActuatorEntry:
     help: str = ""
 
 
-ACTUATORS: Registry[ActuatorEntry] = Registry("actuator", ActuatorEntry, "nhcontrol.actuators")
+ACTUATORS: Registry[ActuatorEntry] = Registry("actuator", ActuatorEntry, "nhcontrol.actuators",
+                                              builtins=("nhcontrol.blocks.actuators",))
+
+#: Every registry, in the order ``nhcontrol plugins`` lists them.
+REGISTRIES = (CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS, ACTUATORS)

@@ -146,6 +146,28 @@ def test_sub_commands_share_option_names():
     assert {"--seed", "--t-final", "--system", "--controller"} <= flags["simulate"] & flags["montecarlo"]
 
 
+def test_each_command_is_listed_with_its_own_help_line(capsys):
+    """``nhcontrol --help`` lists every command with the help line its module gives its
+    parser, without importing the module (:data:`nhcontrol.cli.COMMANDS`)."""
+    from nhcontrol.cli import COMMANDS, build_parser
+    full = build_parser()._subparsers._group_actions[0]._choices_actions
+    assert {a.dest: a.help for a in full} == COMMANDS
+    assert main(["--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for name, help_line in COMMANDS.items():
+        assert f"{name} {help_line}" in text
+
+
+def test_a_command_gets_its_full_parser_and_a_typo_is_one_line(capsys):
+    from nhcontrol.cli import build_parser
+    sub = build_parser(("montecarlo",))._subparsers._group_actions[0].choices
+    assert {a.dest for a in sub["montecarlo"]._actions} > {"n", "workers", "scheduler"}
+    assert [a.dest for a in sub["simulate"]._actions] == ["help"]  # a name and a help line
+    assert main(["simulat", "--t-final", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'simulat'" in err and len(err.splitlines()) == 1
+
+
 # ------------------------------------------------------------------ reproduce
 
 def test_reproduce_merges_only_its_tables_and_only_keeps_the_other_group(tmp_path, monkeypatch):

@@ -1,4 +1,5 @@
-"""The import graph of the package has no cycles, counting imports inside functions too."""
+"""The import graph of the package has no cycles, counting imports inside functions too;
+``import nhcontrol`` and the command line's ``--version`` and ``--help`` load almost nothing."""
 
 import ast
 import subprocess
@@ -96,3 +97,61 @@ def test_sympy_loads_with_the_derived_blocks_not_with_the_package():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=PACKAGE.parent)
     assert run.stdout.split() == ["False", "True"]
+
+
+_LOADED = """\
+import sys
+import nhcontrol.cli
+for argv in (["--version"], ["--help"]):
+    try:
+        nhcontrol.cli.main(argv)
+    except SystemExit:
+        pass
+print("LOADED", " ".join(sorted(sys.modules)))
+"""
+
+
+def test_version_and_help_import_no_block_nor_numba_matplotlib_dask():
+    """``nhcontrol --version`` and ``--help`` start at once: no kernel module (numba), no
+    python-control, matplotlib or dask; of the package only what they need."""
+    run = subprocess.run([sys.executable, "-c", _LOADED], capture_output=True, text=True,
+                         check=True, cwd=PACKAGE.parent)
+    loaded = set(run.stdout.rpartition("LOADED ")[2].split())
+    assert "usage: nhcontrol" in run.stdout and "nhcontrol 0.1.0" in run.stdout
+    for heavy in ("numba", "matplotlib", "dask", "control", "scipy", "nhcontrol.kernel"):
+        assert heavy not in loaded, heavy
+    assert {m for m in loaded if m.startswith("nhcontrol")} == {
+        "nhcontrol", "nhcontrol.cli", "nhcontrol.exceptions", "nhcontrol.registry"}
+
+
+def test_the_lazy_names_are_their_modules():
+    """Each name ``nhcontrol`` loads on first use is its module's, every name of
+    nhcontrol.blocks' ``__all__`` is one, and ``__all__`` and ``dir`` hold them."""
+    import importlib
+
+    import nhcontrol
+    for name, module in nhcontrol._LAZY.items():
+        assert getattr(nhcontrol, name) is getattr(importlib.import_module(
+            f"nhcontrol.{module}"), name), (name, module)
+    assert set(nhcontrol._BLOCKS) == set(nhcontrol.blocks.__all__)
+    assert set(nhcontrol.__all__) <= set(dir(nhcontrol))
+    assert set(nhcontrol._LAZY) | set(nhcontrol._SUBMODULES) <= set(dir(nhcontrol))
+    modules = {p.stem for p in PACKAGE.iterdir()
+               if p.suffix == ".py" or (p / "__init__.py").exists()} - {"__init__", "__main__"}
+    assert modules == set(nhcontrol._SUBMODULES) | {"simulate", "montecarlo"}
+
+
+def test_a_submodule_does_not_hide_the_function_of_its_name():
+    """The import system binds a new submodule on its package (``setattr``): importing
+    nhcontrol.simulate (nhcontrol.plugins does) before anyone asked for the function
+    ``nhcontrol.simulate`` would hide the function. The package refuses the binding."""
+    import types
+
+    import nhcontrol
+    for name in ("simulate", "montecarlo"):
+        try:
+            nhcontrol.__dict__.pop(name, None)  # as before the function was asked for
+            setattr(nhcontrol, name, sys.modules[f"nhcontrol.{name}"])  # as the import system
+            assert isinstance(getattr(nhcontrol, name), types.FunctionType), name
+        finally:
+            nhcontrol.__dict__.pop(name, None)  # the function again on next use

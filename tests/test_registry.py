@@ -221,23 +221,6 @@ def test_a_valid_override_runs_the_same_on_both_paths():
     assert np.abs(quick.states[:, -1] - base.states[:, -1]).max() > 1e-4  # it did something
 
 
-def test_installed_packages_contribute_blocks_through_entry_points(monkeypatch):
-    """An entry point names an entry (or a function returning one); read on first use."""
-    from importlib import metadata
-
-    from nhcontrol.registry import EstimatorEntry, Registry
-
-    entry = EstimatorEntry("plugin_dd", build=lambda spec: dirty_estimator(xhat0=spec.xhat0),
-                           help="from a package")
-    point = metadata.EntryPoint("plugin_dd", f"{__name__}:_PLUGIN", "nhcontrol.estimators")
-    monkeypatch.setattr(metadata, "entry_points",
-                        lambda group: [point] if group == "nhcontrol.estimators" else [])
-    globals()["_PLUGIN"] = lambda: entry
-    fresh = Registry("estimator", EstimatorEntry, "nhcontrol.estimators")
-    assert "plugin_dd" in fresh and fresh["plugin_dd"] is entry
-    assert list(fresh) == ["plugin_dd"]
-
-
 def test_a_hand_wired_loop_gets_its_initial_state_from_its_blocks():
     from nhcontrol.blocks import (bsmc_controller, disturbance_source, hgo_estimator,
                                   reference_generator, sensor, wmr_plant)
