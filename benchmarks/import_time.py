@@ -33,12 +33,11 @@ HERE = Path(__file__).resolve().parent
 IMPORTS = {
     "import control": "import control",
     "import nhcontrol": "import nhcontrol",
-    "import nhcontrol; nhcontrol.simulate (the whole API)":
-        "import nhcontrol; nhcontrol.simulate",
+    "import nhcontrol; nhcontrol.simulate": "import nhcontrol; nhcontrol.simulate",
 }
-#: Commands timed whole: label -> arguments of the interpreter.
+#: Commands timed whole (``python -c pass``: the interpreter's start-up alone).
 COMMANDS = {
-    "python -c pass (interpreter start-up)": ["-c", "pass"],
+    "python -c pass": ["-c", "pass"],
     "nhcontrol --version": ["-m", "nhcontrol", "--version"],
     "nhcontrol --help": ["-m", "nhcontrol", "--help"],
     "nhcontrol simulate --help": ["-m", "nhcontrol", "simulate", "--help"],
@@ -82,7 +81,8 @@ def table(times: dict[str, list[float]]) -> str:
         "# Start-up time: `import nhcontrol` against `import control`", "",
         f"Fresh interpreters, medians of {len(next(iter(times.values())))} round-robin "
         f"repetitions; imports timed inside the child, commands as the wall time of the whole "
-        f"child. Python {platform.python_version()}, {os.cpu_count()} cores "
+        f"child (`python -c pass`: the interpreter alone; `nhcontrol.simulate`: the first use "
+        f"of the API, which imports python-control and the blocks). Python {platform.python_version()}, {os.cpu_count()} cores "
         f"({platform.machine()}), shared; load average {load:.1f} at the end. Produced by "
         "`python benchmarks/import_time.py`.", "",
         "| measurement | median | range | runs |", "|---|---|---|---|", *rows, "",
