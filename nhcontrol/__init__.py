@@ -53,7 +53,8 @@ _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),
          **dict.fromkeys(("montecarlo", "MonteCarloResult"), "montecarlo"),
          **dict.fromkeys(("AnalysisConfig", "analyze"), "analysis")}
 #: Submodules reachable as attributes before their import (``nhcontrol.io``).
-_SUBMODULES = ("analysis", "animation", "blocks", "cli", "commands", "exceptions", "fast", "io",
+_SUBMODULES = ("analysis", "animation", "blocks", "checks", "cli", "commands", "exceptions",
+               "fast", "io",
                "kernel", "loop", "metrics", "paper", "plotting", "plugins", "registry",
                "response", "robots", "sampled", "scenarios", "spec", "systems")
 

@@ -146,7 +146,8 @@ def output_times(t_final: float, dt, name="dt") -> np.ndarray:
 
 
 def overrides(params, name="params") -> dict:
-    """A ``params=`` dict: string keys, finite real values."""
+    """A ``params=`` dict: string keys, real values (the blocks check their ranges, and
+    name themselves in the error)."""
     if params is None:
         return {}
     if not isinstance(params, Mapping):
@@ -157,7 +158,9 @@ def overrides(params, name="params") -> dict:
         if not isinstance(key, str):
             raise ParameterError(f"{name}: a parameter name is a string "
                                  f"('bsmc_k1', 'plant_m', ...), got {key!r}")
-        out[key] = number(f"{name}[{key!r}]", value)
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            raise ParameterError(f"{name}[{key!r}] must be a number, got {value!r}")
+        out[key] = float(value)
     return out
 
 
