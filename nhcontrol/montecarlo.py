@@ -256,7 +256,7 @@ class MonteCarloResult:
         ``traces``, ``traces.npz`` (its arrays: see :mod:`nhcontrol.montecarlo`),
         written whole or not at all (:func:`nhcontrol.io.result_set`).
         """
-        with result_set(out, command="montecarlo") as rs:
+        with result_set(out, command="montecarlo", names=_files(traces)) as rs:
             self.write_into(rs, traces)
         return rs.paths
 
@@ -374,7 +374,8 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         If a block of the loop has no compiled kernel (the error names it).
     """
     _validate(n, uncertainty, seed, chunk_size, executor, workers)
-    with result_set(out, command="montecarlo") if out is not None else nullcontext() as rs:
+    with (result_set(out, command="montecarlo", names=_files(traces)) if out is not None
+          else nullcontext()) as rs:
         result = _study(n, uncertainty, reference, estimator, seed, executor, chunk_size,
                         controller, t_final, disturbance, workers, progress, dt, trace_dt,
                         (rtol, atol, max_step, bound), system,
@@ -586,6 +587,12 @@ def _band(ax, t, data, color, label):
     ax.fill_between(t, lo, hi, color=color, alpha=0.15, lw=0, label=f"{label} min-max")
     ax.fill_between(t, p5, p95, color=color, alpha=0.35, lw=0, label=f"{label} 5-95 %")
     ax.plot(t, med, color=color, lw=1.5, label=f"{label} median")
+
+
+def _files(traces: bool) -> list[str]:
+    """The files of :meth:`MonteCarloResult.write`, declared before the study."""
+    return ["draws.csv", "summary.json", *(["traces.npz"] if traces else []),
+            "envelope_trajectory.png", "envelope_error.png", "final_error_hist.png"]
 
 
 def _figures(res: MonteCarloResult) -> dict:

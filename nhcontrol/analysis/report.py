@@ -366,7 +366,9 @@ def write_analysis(analysis: Analysis, out) -> list:
     if analysis.tradeoff is not None:
         for ref in analysis.tradeoff.settings["references"]:
             figs[f"tradeoff_{ref}.png"] = lambda ref=ref: plot_tradeoff(analysis.tradeoff, ref)
-    with result_set(out, command="analyze") as rs:  # all of the files, or none
+    names = ["analysis.json", *(["tradeoff.csv"] if analysis.tradeoff is not None else []),
+             *figs]
+    with result_set(out, command="analyze", names=names) as rs:
         write_json(r, rs.file("analysis.json"))
         if analysis.tradeoff is not None:
             write_text(tradeoff_csv(analysis.tradeoff), rs.file("tradeoff.csv"))

@@ -121,7 +121,9 @@ def run(args) -> int:
         options = recorded_options(args.from_summary)
     else:
         options = _options(args)
-    with result_set(args.out, command="simulate") as rs:  # checks DIR before the run
+    names = ["trajectory.csv", "summary.json", "simulation.png"] + (
+        ["animation.gif"] if args.animate else [])
+    with result_set(args.out, command="simulate", names=names) as rs:  # checks DIR first
         resp = simulate(**options)
         summary = {"run": {"command": "simulate", "options": _encode(options)},
                    "settings": resp.params,

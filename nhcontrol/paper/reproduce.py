@@ -35,6 +35,14 @@ GROUPS = {"comparison": (("fig2", "fig3", "fig5"), _comparison),
           "outputfeedback": (("fig4", "fig6", "table2"), _outputfeedback)}
 
 
+#: The files each group writes, declared to the result set before it runs.
+_FILES = {"comparison": ("fig2.png", "fig2_minus20.png", "fig3_lemniscate.png", "fig3_circle.png",
+                         "fig3_lemniscate_sigma0.0001.png", "fig3_circle_sigma0.0001.png",
+                         "fig5.png", "fig5_minus20.png", "comparison.json", "comparison.md"),
+          "outputfeedback": ("fig4.png", "fig6.png", "table2.json", "table2.md",
+                             "eps_scaling.json", "eps_scaling.png")}
+
+
 def _chosen(only) -> list[str]:
     if only is None:
         return list(GROUPS)
@@ -78,7 +86,8 @@ def reproduce(out_dir, only=None) -> list[Path]:
     previous_groups = _previous_groups(out_dir)
     kept = {g: names for g, names in previous_groups.items() if g not in chosen}
     with result_set(out_dir, command="reproduce",
-                    keep=[n for names in kept.values() for n in names]) as rs:
+                    keep=[n for names in kept.values() for n in names],
+                    names=[n for g in chosen for n in _FILES.get(g, ())] + ["results.md"]) as rs:
         groups = dict(kept)
         for name in chosen:
             groups[name] = [Path(p).name for p in GROUPS[name][1](rs.dir)]
