@@ -467,9 +467,10 @@ def _make_temp(parent: Path, prefix: str) -> tuple[Path, int | None]:
         path = parent / f"{prefix}{secrets.token_hex(4)}"
         try:
             os.mkdir(path, 0o777)  # the umask applies, as for any folder the user makes
-            fd = _open_folder(path)
         except FileExistsError:
             continue
+        try:
+            fd = _open_folder(path)
         except FileNotFoundError:  # another run's cleaning took it before it was locked
             continue
         if fd is None:

@@ -5,12 +5,15 @@ so it does not pay the import and compile again) with the test hook
 ``NHCONTROL_FAULT=SIGNAL@POINT#K`` (:func:`nhcontrol.io._fault_point`): the
 child sends itself SIGKILL or SIGINT the K-th time it passes POINT. Points
 cover the set being opened, each file's temporary being created and renamed,
-the manifest, the carrying of a user's file and the swap. After each kill
-the output folder must hold the previous result set byte for byte (or,
-killed after the swap, the complete new one), the user's file must be
-intact, and the only debris allowed is the locked temporary sibling of a
-SIGKILLed run, which the next run's check removes. The slow set adds every
-point for both signals, Monte Carlo's writer and kills at random times.
+the journal, each file renamed into the folder, the manifest and the
+clean-up. Killed before the journal, the output folder must show the
+previous result set byte for byte; killed after it, the next run's check
+(or at once, for a SIGINT) must complete the new set. The user's file must
+be intact, nothing may appear beside the folder, and after the next check
+nothing may stay inside it (a SIGKILLed run's locked private folder, its
+journal). The slow set adds every point for both signals, Monte Carlo's
+writer and kills at random times; tests/test_result_sets.py kills the
+commit itself at every point, cheaply.
 
 Bad input. Each entry must give exit status 2, exactly one line on stderr
 and no traceback.
@@ -33,23 +36,25 @@ from nhcontrol import io
 from nhcontrol.cli import main
 
 SIMULATE = ["simulate", "--t-final", "0.5"]
-#: simulate writes trajectory.csv, summary.json, simulation.png, then the manifest.
-SIMULATE_POINTS = (["set:open", "commit:files", "commit:carried", "commit:manifest",
-                    "commit:swapped"]
-                   + [f"atomic:{p}#{k}" for p in ("created", "replace") for k in range(1, 5)])
+#: simulate writes trajectory.csv, summary.json, simulation.png (atomic #1-3), the staged
+#: manifest (#4) and the journal (#5); the commit renames the three in, then the manifest.
+SIMULATE_POINTS = (["set:open", "commit:files", "commit:journal", "commit:manifest",
+                    "commit:cleaned"] + [f"commit:replaced#{k}" for k in range(1, 4)]
+                   + [f"atomic:{p}#{k}" for p in ("created", "replace") for k in range(1, 6)])
+#: Points after the journal: the commit is completed (by the next run, after a SIGKILL).
+COMMITTED = ("commit:journal", "commit:replaced", "commit:deleted", "commit:manifest",
+             "commit:cleaned")
 #: The default suite's subset (a run that reaches the commit costs a few seconds).
 FAST_POINTS = [("SIGKILL", "set:open"), ("SIGKILL", "atomic:replace#2"),
-               ("SIGINT", "atomic:created#1"), ("SIGKILL", "commit:manifest")]
+               ("SIGINT", "atomic:created#1"), ("SIGKILL", "commit:replaced#2")]
 NOTES = "my own notes\n"
 
 
-def _child(argv, fault, log, exchange=True):
+def _child(argv, fault, log):
     # a background job (a CI runner's shell) starts with SIGINT ignored; a terminal's does not
     signal.signal(signal.SIGINT, signal.default_int_handler)
     os.environ["NHCONTROL_FAULT"] = fault
     io._FAULT_COUNTS.clear()
-    if not exchange:  # as where renameat2(RENAME_EXCHANGE) is missing: two renames
-        io._exchange = lambda a, b: False
     with open(log, "w") as f:
         os.dup2(f.fileno(), 1)
         os.dup2(f.fileno(), 2)
@@ -65,10 +70,9 @@ def _sigint_default():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def killed_run(argv, fault, log, exchange=True, timeout=300):
+def killed_run(argv, fault, log, timeout=300):
     """Run the command in a forked child that kills itself at ``fault``; its exit code."""
-    proc = multiprocessing.get_context("fork").Process(target=_child,
-                                                       args=(argv, fault, log, exchange))
+    proc = multiprocessing.get_context("fork").Process(target=_child, args=(argv, fault, log))
     proc.start()
     proc.join(timeout)
     assert proc.exitcode is not None, f"child hung at {fault}"
@@ -79,6 +83,16 @@ def snapshot(folder):
     """Every file below ``folder``, relative name -> SHA-256."""
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def visible(folder):
+    """:func:`snapshot` without a run's private folder and journal (what a reader uses)."""
+    return {k: v for k, v in snapshot(folder).items() if not k.startswith(".nhcontrol-")}
+
+
+def inside(out):
+    """Hidden entries of ``out`` other than the manifest: a run's leftovers."""
+    return sorted(p.name for p in out.iterdir() if p.name.startswith(".") and p.name != io.MANIFEST)
 
 
 def assert_complete_set(out, users=("notes.md",)):
@@ -103,33 +117,27 @@ def previous_set(tmp_path_factory):
     return out
 
 
-def check_kill(tmp_path, previous_set, argv_tail, sig, point, exchange=True):
+def check_kill(tmp_path, previous_set, argv_tail, sig, point):
     out = tmp_path / "run"
     shutil.copytree(previous_set, out)
     before = snapshot(out)
-    code = killed_run([*argv_tail, "--out", str(out)], f"{sig}@{point}", tmp_path / "log",
-                      exchange)
+    code = killed_run([*argv_tail, "--out", str(out)], f"{sig}@{point}", tmp_path / "log")
     log = (tmp_path / "log").read_text()
     assert code == (-signal.SIGKILL if sig == "SIGKILL" else 130), (code, log)
-    if sig == "SIGINT":
+    committed = point.startswith(COMMITTED)
+    if sig == "SIGINT":  # the set discarded, or (after the journal) the commit completed
         assert log.strip().splitlines()[-1].endswith("interrupted"), log
-    taken_out = sig == "SIGKILL" and point == "commit:taken-out"
-    if taken_out:  # between the fallback's two renames: the next run puts DIR back
-        assert not out.exists()
-    elif point == "commit:swapped":  # the new set was in place when the signal came
+        assert inside(out) == []
+    if not committed:
+        assert visible(out) == before
+    assert (out / "notes.md").read_text() == NOTES
+    assert debris(tmp_path, out) == ["log"]
+    io.check_out_dir(out)  # what the next run does first: complete a commit, remove leftovers
+    assert inside(out) == [] and debris(tmp_path, out) == ["log"]
+    if committed:
         assert snapshot(out) != before
         assert_complete_set(out)
     else:
-        assert snapshot(out) == before
-    assert taken_out or (out / "notes.md").read_text() == NOTES
-    left = debris(tmp_path, out)
-    assert all(n.startswith((".run.nhcontrol-tmp-", ".run.nhcontrol-old-")) for n in left
-               if n != "log"), left
-    if sig == "SIGINT":
-        assert left == ["log"]
-    io.check_out_dir(out)  # what the next run does first: remove a dead run's temporaries
-    assert debris(tmp_path, out) == ["log"]
-    if taken_out:
         assert snapshot(out) == before
     assert (out / "notes.md").read_text() == NOTES
 
@@ -147,16 +155,8 @@ def test_killed_simulate_at_every_point(tmp_path, previous_set, sig, point):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("point", ["commit:manifest", "commit:taken-out", "commit:swapped"])
-@pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
-def test_killed_during_the_fallback_swap(tmp_path, previous_set, sig, point):
-    """Two renames instead of one exchange: a kill between them is undone by the next run."""
-    check_kill(tmp_path, previous_set, SIMULATE, sig, point, exchange=False)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("point", ["set:open", "commit:swapped"]
-                         + [f"atomic:replace#{k}" for k in range(1, 6)])
+@pytest.mark.parametrize("point", ["set:open", "commit:replaced#3"]
+                         + [f"atomic:replace#{k}" for k in range(1, 7)])
 @pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
 def test_killed_montecarlo_keeps_one_seeds_files(tmp_path, sig, point):
     """The audit's case: killed during the PNGs, the files came from two seeds."""
@@ -167,7 +167,7 @@ def test_killed_montecarlo_keeps_one_seeds_files(tmp_path, sig, point):
     kill.mkdir()
     check_kill(kill, prev, [*mc, "--seed", "2"], sig, point)
     seed = json.loads((kill / "run" / "summary.json").read_text())["settings"]["seed"]
-    assert seed == (2 if point == "commit:swapped" else 1)
+    assert seed == (2 if point.startswith(COMMITTED) else 1)
 
 
 @pytest.mark.slow
@@ -190,10 +190,10 @@ def test_kills_at_random_times(tmp_path, previous_set):
         proc.join(300)
         # 1: a SIGINT before main() began (multiprocessing's bootstrap reports it)
         assert proc.exitcode in (0, 1, 130, -signal.SIGKILL), proc.exitcode
+        io.check_out_dir(out)
         if snapshot(out) != before:
             assert_complete_set(out)
-        io.check_out_dir(out)
-        assert not [n for n in debris(tmp_path, out) if n.startswith(".")]
+        assert inside(out) == [] and not [n for n in debris(tmp_path, out) if n.startswith(".")]
 
 
 @pytest.mark.slow
@@ -220,16 +220,18 @@ def test_a_second_run_removes_the_first_runs_files_and_keeps_the_users(tmp_path)
     (out / "mine").mkdir()
     (out / "mine" / "data.txt").write_text("x")
     os.symlink("/etc/hostname", out / "link")
-    (out / ".trajectory.csv.abcd1234.csv").write_text("")  # what an old version left
+    (out / ".trajectory.csv.abcd1234.csv").write_text("")  # an old version's: not provably ours
     with io.result_set(out, command="test") as rs:
         io.write_text("2", rs.file("trajectory.csv"))
     assert sorted(p.name for p in out.iterdir()) == [
-        io.MANIFEST, "link", "mine", "notes.md", "trajectory.csv"]
+        io.MANIFEST, ".trajectory.csv.abcd1234.csv", "link", "mine", "notes.md",
+        "trajectory.csv"]
     assert (out / "trajectory.csv").read_text() == "2"
     assert (out / "mine" / "data.txt").read_text() == "x"
     assert os.readlink(out / "link") == "/etc/hostname"
     assert rs.paths == [out / "trajectory.csv"]
-    assert_complete_set(out, users=("notes.md", "mine/data.txt", "link"))
+    assert_complete_set(out, users=("notes.md", "mine/data.txt", "link",
+                                    ".trajectory.csv.abcd1234.csv"))
     assert debris(tmp_path, out) == []
 
 
@@ -243,23 +245,6 @@ def test_an_exception_discards_the_new_set(tmp_path):
     assert (out / "a.txt").read_text() == "1" and debris(tmp_path, out) == []
 
 
-def test_a_set_taken_out_by_the_fallback_swap_is_put_back(tmp_path, monkeypatch):
-    """Where RENAME_EXCHANGE is missing: killed between the two renames, the next run
-    restores the previous set before it removes the half-built one."""
-    out = tmp_path / "run"
-    with io.result_set(out) as rs:
-        io.write_text("1", rs.file("a.txt"))
-    before = snapshot(out)
-    os.rename(out, tmp_path / ".run.nhcontrol-old-0000")  # as _swap leaves it when killed
-    (tmp_path / ".run.nhcontrol-tmp-0000").mkdir()
-    io.check_out_dir(out)
-    assert snapshot(out) == before and debris(tmp_path, out) == []
-    monkeypatch.setattr(io, "_exchange", lambda a, b: False)
-    with io.result_set(out) as rs:
-        io.write_text("2", rs.file("a.txt"))
-    assert (out / "a.txt").read_text() == "2" and debris(tmp_path, out) == []
-
-
 def test_a_running_sets_temporary_is_not_removed(tmp_path):
     out = tmp_path / "run"
     with io.result_set(out) as rs:
@@ -267,6 +252,11 @@ def test_a_running_sets_temporary_is_not_removed(tmp_path):
         assert rs.dir.is_dir()
         io.write_text("1", rs.file("a.txt"))
     assert (out / "a.txt").read_text() == "1"
+    with io.result_set(out) as rs:  # and once the folder exists
+        io.check_out_dir(out)
+        assert rs.dir.is_dir() and rs.dir.parent == out
+        io.write_text("2", rs.file("a.txt"))
+    assert (out / "a.txt").read_text() == "2" and inside(out) == []
 
 
 def test_files_get_the_usual_permissions_without_touching_the_umask(tmp_path, monkeypatch):

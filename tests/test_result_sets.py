@@ -292,10 +292,30 @@ def previous(tmp_path):
 NEW = {"a.txt": "2", "b.txt": "2"}
 
 
-def test_a_commit_killed_after_its_journal_is_rolled_forward(tmp_path):
+#: The commit's points after its journal, in order (NEW renames two files, removes one).
+AFTER_JOURNAL = ["commit:journal", "commit:replaced#1", "commit:replaced#2", "commit:deleted",
+                 "commit:manifest", "commit:cleaned"]
+#: Before it: NEW's two files are atomic #1-2, the staged manifest #3, the journal #4.
+BEFORE_JOURNAL = ["set:open", "atomic:created#1", "atomic:replace#2", "atomic:replace#3",
+                  "atomic:replace#4", "commit:files"]
+
+
+def test_a_killed_commit_shows_a_mixture_under_the_journal(tmp_path):
     out = previous(tmp_path)
     assert killed_set(out, NEW, "SIGKILL@commit:replaced#1") == -signal.SIGKILL
     assert (out / "a.txt").read_text() == "2" and (out / "b.txt").read_text() == "1"
+    assert (out / io.JOURNAL).is_file() and set(manifest(out)["files"]) == {"a.txt", "b.txt",
+                                                                          "c.txt"}
+
+
+@pytest.mark.parametrize("point", AFTER_JOURNAL)
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
+def test_a_commit_stopped_after_its_journal_is_completed(tmp_path, sig, point):
+    """SIGINT: at once (exit 130); SIGKILL: by the next run's check."""
+    out = previous(tmp_path)
+    assert killed_set(out, NEW, f"{sig}@{point}") == (130 if sig == "SIGINT" else -signal.SIGKILL)
+    if sig == "SIGINT":
+        assert hidden(out) == []
     io.check_out_dir(out)  # what the next run does first
     assert {n: (out / n).read_text() for n in os.listdir(out) if not n.startswith(".")} == {
         "a.txt": "2", "b.txt": "2", "notes.md": NOTES}
@@ -315,23 +335,16 @@ def test_a_roll_forward_keeps_what_the_user_wrote_after_the_kill(tmp_path):
     assert set(manifest(out)["files"]) == {"a.txt"} and hidden(out) == []
 
 
-@pytest.mark.parametrize("point", ["set:open", "atomic:replace#1", "commit:files"])
-def test_a_run_killed_before_its_journal_changes_nothing(tmp_path, point):
+@pytest.mark.parametrize("point", BEFORE_JOURNAL)
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
+def test_a_run_stopped_before_its_journal_changes_nothing(tmp_path, sig, point):
     out = previous(tmp_path)
     before = tree(out)
-    assert killed_set(out, NEW, f"SIGKILL@{point}") == -signal.SIGKILL
+    assert killed_set(out, NEW, f"{sig}@{point}") == (130 if sig == "SIGINT" else -signal.SIGKILL)
     visible = {k: v for k, v in tree(out).items() if not k.startswith(".nhcontrol-")}
     assert visible == before
     io.check_out_dir(out)
     assert tree(out) == before and os.listdir(tmp_path) == ["run"]
-
-
-def test_ctrl_c_after_the_journal_completes_the_commit(tmp_path):
-    out = previous(tmp_path)
-    assert killed_set(out, NEW, "SIGINT@commit:replaced#1") == 130
-    assert {n: (out / n).read_text() for n in os.listdir(out) if not n.startswith(".")} == {
-        "a.txt": "2", "b.txt": "2", "notes.md": NOTES}
-    assert hidden(out) == []
 
 
 def test_a_first_run_killed_leaves_no_folder_once_checked(tmp_path):
