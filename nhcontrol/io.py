@@ -88,6 +88,8 @@ JOURNAL = ".nhcontrol-commit.json"
 #: Private folders: inside DIR; a first run's, beside DIR's first missing part.
 _TMP, _NEW = ".nhcontrol-tmp-", ".nhcontrol-new-"
 _NAME_MAX = 255
+#: Open a file that may be anyone's: no link followed, no wait on a FIFO.
+_WARY = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _TMP_NAME = re.compile(re.escape(_TMP) + r"[0-9a-f]{8}")
 #: Folders beside DIR: a first run's (new); what older versions, which swapped
@@ -215,8 +217,6 @@ def save_figure(fig, path, dpi: int = 120) -> Path:
     return Path(path)
 
 
-
-
 # ------------------------------------------------------------ the output folder
 
 def _checked(path) -> tuple[Path, Path]:
@@ -292,11 +292,25 @@ def read_manifest(out) -> dict:
     Its ``files`` are what it claims; :mod:`nhcontrol.io` trusts an entry only
     for a file whose SHA-256 it matches.
     """
-    try:
-        data = json.loads((Path(out) / MANIFEST).read_text())
-    except (OSError, ValueError):
-        return {}
+    data = _read_json(Path(out) / MANIFEST)
     return data if isinstance(data, dict) and isinstance(data.get("files"), dict) else {}
+
+
+def _read_json(path: Path, limit: int = 1 << 24):
+    """The JSON in the regular file ``path`` (None if absent, unreadable, not JSON, a link,
+    a FIFO or over ``limit`` bytes)."""
+    try:
+        fd = os.open(path, _WARY)
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > limit:
+            return None
+        try:
+            return json.loads(f.read())
+        except (OSError, ValueError):
+            return None
 
 
 def _plain(name) -> bool:
@@ -358,9 +372,8 @@ def _verified(path: Path, entry, dev: int) -> bool:
     device ``dev``, not a mount point, of that size and SHA-256."""
     if entry is None:
         return False
-    try:  # no link is followed, and a FIFO does not block the open
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0)
-                     | getattr(os, "O_NONBLOCK", 0))
+    try:
+        fd = os.open(path, _WARY)
     except OSError:
         return False
     try:
@@ -538,16 +551,13 @@ def _read_journal(out: Path) -> dict | None:
     path = out / JOURNAL
     if not os.path.lexists(path):
         return None
-    try:
-        j = json.loads(path.read_text()) if _regular(path) else None
-        ok = (isinstance(j, dict) and isinstance(j.get("tmp"), str)
-              and bool(_TMP_NAME.fullmatch(j["tmp"])) and isinstance(j.get("replace"), dict)
-              and isinstance(j.get("delete"), dict)
-              and all(map(_plain, [*j["replace"], *j["delete"]]))
-              and all(e is None or _entry_ok(e) for e in j["replace"].values())
-              and all(map(_entry_ok, j["delete"].values())))
-    except (OSError, ValueError):
-        ok = False
+    j = _read_json(path)
+    ok = (isinstance(j, dict) and isinstance(j.get("tmp"), str)
+          and bool(_TMP_NAME.fullmatch(j["tmp"])) and isinstance(j.get("replace"), dict)
+          and isinstance(j.get("delete"), dict)
+          and all(map(_plain, [*j["replace"], *j["delete"]]))
+          and all(e is None or _entry_ok(e) for e in j["replace"].values())
+          and all(map(_entry_ok, j["delete"].values())))
     if not ok:
         raise ValueError(f"output directory {str(out)!r}: {JOURNAL!r} is not the journal of "
                          "an nhcontrol commit; look at it, then move it away")

@@ -1,5 +1,6 @@
 """The command line: files written, errors as one line with exit status 2."""
 
+import hashlib
 import json
 import math
 import os
@@ -114,7 +115,8 @@ def _as_if_a_user_and_a_gif_were_there(first, again):
     (again / "notes.md").write_text("mine\n")
     (again / "animation.gif").write_bytes(b"GIF89a")
     manifest = json.loads((again / ".nhcontrol.json").read_text())
-    manifest["files"]["animation.gif"] = {"bytes": 6}
+    manifest["files"]["animation.gif"] = {  # as an earlier --animate run lists it
+        "bytes": 6, "sha256": hashlib.sha256(b"GIF89a").hexdigest()}
     (again / ".nhcontrol.json").write_text(json.dumps(manifest))
 
 

@@ -150,6 +150,53 @@ def test_a_users_file_with_a_result_name_is_refused_when_written(tmp_path):
     assert (out / "extra.csv").read_text() == "mine\n" and hidden(out) == []
 
 
+@pytest.mark.parametrize("kind", ["fifo", "link"])
+def test_a_manifest_that_is_not_a_file_is_refused_without_reading_it(tmp_path, kind):
+    """A FIFO blocks a plain read; a link points anywhere (here: a manifest proving a user's file).
+
+    The check runs in a thread, so that a regression fails the test instead of hanging it.
+    """
+    import threading
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "thesis.tex").write_text("my thesis\n")
+    if kind == "fifo":
+        os.mkfifo(out / io.MANIFEST)
+    else:
+        (tmp_path / "elsewhere.json").write_text(json.dumps({"files": {
+            "thesis.tex": {"bytes": 10, "sha256": sha("my thesis\n")}}}))
+        os.symlink(tmp_path / "elsewhere.json", out / io.MANIFEST)
+    outcome = []
+
+    def check():
+        try:
+            outcome.append(io.read_manifest(out))
+            with io.result_set(out, names=["a.txt"]) as rs:
+                io.write_text("1", rs.file("a.txt"))
+        except ValueError as exc:
+            outcome.append(exc)
+    worker = threading.Thread(target=check, daemon=True)
+    worker.start()
+    worker.join(10)
+    if worker.is_alive() and kind == "fifo":  # release the blocked reader
+        os.close(os.open(out / io.MANIFEST, os.O_WRONLY | os.O_NONBLOCK))
+        worker.join(10)
+    assert outcome and outcome[0] == {}, outcome
+    assert len(outcome) == 2 and isinstance(outcome[1], ValueError), outcome
+    assert "\n" not in str(outcome[1]) and io.MANIFEST in str(outcome[1])
+    assert (out / "thesis.tex").read_text() == "my thesis\n"
+
+
+def test_a_journal_nhcontrol_did_not_write_is_one_line(tmp_path):
+    out = tmp_path / "run"
+    write_set(out, {"a.txt": "1"})
+    (out / io.JOURNAL).write_text(json.dumps({"tmp": "../..", "replace": {}, "delete": {}}))
+    with pytest.raises(ValueError) as excinfo:
+        io.check_out_dir(out)
+    one_line_error(excinfo, io.JOURNAL)
+    assert (out / "a.txt").read_text() == "1"
+
+
 def test_a_users_directory_named_like_a_result_is_refused_before_the_work(tmp_path):
     out = tmp_path / "run"
     write_set(out, {"summary.json": "{}"})
