@@ -321,6 +321,12 @@ def _plain(name) -> bool:
             and len(os.fsencode(name)) <= _NAME_MAX)
 
 
+def _result_name(name: str) -> str:
+    if not _plain(name):
+        raise ValueError(f"a result file is a plain, visible file name, got {name!r}")
+    return name
+
+
 def _entry_ok(entry) -> bool:
     return (isinstance(entry, dict) and isinstance(entry.get("sha256"), str)
             and bool(_SHA256.fullmatch(entry["sha256"])) and type(entry.get("bytes")) is int)
@@ -744,7 +750,7 @@ class ResultSet:
         self.meta: dict = {}
         self.paths: list[Path] = []
         self.previous: dict = {}
-        self._declared = [self._plain(n) for n in names or ()]
+        self._declared = [_result_name(n) for n in names or ()]
         self._names: list[str] = []
         self._journaled = False
         try:
@@ -761,12 +767,6 @@ class ResultSet:
         except OSError as exc:
             raise ValueError(f"cannot write into output directory {str(out)!r}: "
                              f"{exc.strerror}") from None
-
-    @staticmethod
-    def _plain(name: str) -> str:
-        if not _plain(name):
-            raise ValueError(f"a result file is a plain, visible file name, got {name!r}")
-        return name
 
     def _refuse(self, names) -> None:
         """Raise if a file of ``names`` in ``out`` is not absent or the previous set's."""
@@ -786,7 +786,7 @@ class ResultSet:
         """
         if name not in self._names:
             if name not in self._declared:
-                self._refuse([self._plain(name)])
+                self._refuse([_result_name(name)])
             self._names.append(name)
         return self.dir / name
 

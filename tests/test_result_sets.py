@@ -273,6 +273,32 @@ def test_files_arriving_during_the_commit_are_kept(tmp_path, monkeypatch):
     assert (out / "a.txt").read_text() == "2" and not (out / "b.txt").exists()
 
 
+def test_a_result_name_saved_by_the_user_during_the_run_is_kept(tmp_path):
+    """Checked again at the commit: the run is refused and its files dropped."""
+    out = tmp_path / "run"
+    write_set(out, {"a.txt": "1"})
+    with pytest.raises(ValueError) as excinfo, io.result_set(out, names=["a.txt"]) as rs:
+        io.write_text("2", rs.file("a.txt"))
+        (out / "a.txt").write_text("saved meanwhile\n")
+    one_line_error(excinfo, "a.txt", "changed since")
+    assert (out / "a.txt").read_text() == "saved meanwhile\n" and hidden(out) == []
+
+
+def test_a_result_name_saved_by_the_user_within_the_commit_is_kept(tmp_path, monkeypatch):
+    """Checked just before each rename: that file stays the user's, the set goes without it."""
+    out = tmp_path / "run"
+    write_set(out, {"a.txt": "1", "b.txt": "1"})
+
+    def save(point):
+        if point == "commit:journal":
+            (out / "b.txt").write_text("saved meanwhile\n")
+    monkeypatch.setattr(io, "_fault_point", save)
+    paths = write_set(out, {"a.txt": "2", "b.txt": "2"})
+    assert paths == [out / "a.txt"] and set(manifest(out)["files"]) == {"a.txt"}
+    assert (out / "a.txt").read_text() == "2"
+    assert (out / "b.txt").read_text() == "saved meanwhile\n" and hidden(out) == []
+
+
 def test_two_result_sets_in_sequence_into_one_folder(tmp_path):
     out = tmp_path / "run"
     write_set(out, {"a.txt": "1", "b.txt": "1", "c.txt": "1"})
