@@ -23,12 +23,14 @@ How a set is written:
   locked while the run lives; for a first run ``.NAME.nhcontrol-new-XXXX`` in
   the nearest existing folder, renamed to ``DIR`` at the end, so ``DIR`` and
   its missing parents appear only then, whole;
-- the commit, under a lock on ``DIR``: the targets are checked again; a
-  journal, ``DIR/.nhcontrol-commit.json`` (:data:`JOURNAL`), lists the renames
-  and removals; each file is renamed into ``DIR`` (just before, its target is
-  checked once more), the previous set's files the run does not write are
-  removed (each checked just before), the new manifest is renamed in last,
-  then the private folder and the journal are removed.
+- the commit, under a lock on ``DIR``: the targets are checked again (one
+  changed during the run: the run is refused, its files dropped); a
+  journal, ``DIR/.nhcontrol-commit.json`` (:data:`JOURNAL`), lists the
+  renames and removals; each file is renamed into ``DIR`` (just before, its
+  target is checked once more: one changed meanwhile stays, with a warning,
+  and the set goes without it), the previous set's files the run does not
+  write are removed (each checked just before), the new manifest is renamed
+  in last, then the private folder and the journal are removed.
 
 What a reader of ``DIR`` sees: until the journal exists, ``DIR`` as it was;
 an error, Ctrl-C or a kill before then leaves it so (a killed run's private
@@ -600,6 +602,8 @@ def _roll_forward(out: Path, journal: dict) -> list[str]:
                     continue
                 os.unlink(src)  # the target became someone else's: it stays
                 files.pop(name, None)
+                warnings.warn(f"kept {str(dst)!r}: it changed during the commit; the new set "
+                              "goes without it", stacklevel=2)
             elif not _verified(dst, files.get(name), dev):  # not renamed in by an earlier attempt
                 files.pop(name, None)
         for name, old in journal["delete"].items():

@@ -293,7 +293,8 @@ def test_a_result_name_saved_by_the_user_within_the_commit_is_kept(tmp_path, mon
         if point == "commit:journal":
             (out / "b.txt").write_text("saved meanwhile\n")
     monkeypatch.setattr(io, "_fault_point", save)
-    paths = write_set(out, {"a.txt": "2", "b.txt": "2"})
+    with pytest.warns(UserWarning, match="b.txt"):
+        paths = write_set(out, {"a.txt": "2", "b.txt": "2"})
     assert paths == [out / "a.txt"] and set(manifest(out)["files"]) == {"a.txt"}
     assert (out / "a.txt").read_text() == "2"
     assert (out / "b.txt").read_text() == "saved meanwhile\n" and hidden(out) == []
@@ -402,7 +403,8 @@ def test_a_roll_forward_keeps_what_the_user_wrote_after_the_kill(tmp_path):
     assert killed_set(out, NEW, "SIGKILL@commit:journal") == -signal.SIGKILL
     (out / "b.txt").write_text("mine now\n")
     (out / "c.txt").write_text("mine too\n")
-    io.check_out_dir(out)
+    with pytest.warns(UserWarning, match="b.txt"):
+        io.check_out_dir(out)
     assert (out / "a.txt").read_text() == "2"
     assert (out / "b.txt").read_text() == "mine now\n" and (out / "c.txt").read_text() == "mine too\n"
     assert set(manifest(out)["files"]) == {"a.txt"} and hidden(out) == []
