@@ -92,7 +92,8 @@ def visible(folder):
 
 def inside(out):
     """Hidden entries of ``out`` other than the manifest: a run's leftovers."""
-    return sorted(p.name for p in out.iterdir() if p.name.startswith(".") and p.name != io.MANIFEST)
+    return sorted(p.name for p in out.iterdir()
+                  if p.name.startswith(".") and p.name != io.MANIFEST)
 
 
 def assert_complete_set(out, users=("notes.md",)):

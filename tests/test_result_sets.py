@@ -60,7 +60,8 @@ def manifest(out):
 
 def hidden(out):
     """Hidden entries of ``out`` other than the manifest: debris."""
-    return sorted(p.name for p in out.iterdir() if p.name.startswith(".") and p.name != io.MANIFEST)
+    return sorted(p.name for p in out.iterdir()
+                  if p.name.startswith(".") and p.name != io.MANIFEST)
 
 
 def stderr_lines(capsys):
@@ -80,8 +81,11 @@ def tmpfs(tmp_path):
     """``mount(path)`` mounts a small tmpfs at ``path`` (root only); all unmounted after."""
     def mount(path):
         path.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "nhcontrol-test", str(path)],
-                              capture_output=True, text=True)
+        try:
+            proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "nhcontrol-test",
+                                   str(path)], capture_output=True, text=True)
+        except FileNotFoundError:
+            pytest.skip("cannot mount a tmpfs here: no mount command")
         if proc.returncode:
             pytest.skip("cannot mount a tmpfs here (needs root): " + proc.stderr.strip())
         return path
@@ -406,7 +410,8 @@ def test_a_roll_forward_keeps_what_the_user_wrote_after_the_kill(tmp_path):
     with pytest.warns(UserWarning, match="b.txt"):
         io.check_out_dir(out)
     assert (out / "a.txt").read_text() == "2"
-    assert (out / "b.txt").read_text() == "mine now\n" and (out / "c.txt").read_text() == "mine too\n"
+    assert (out / "b.txt").read_text() == "mine now\n"
+    assert (out / "c.txt").read_text() == "mine too\n"
     assert set(manifest(out)["files"]) == {"a.txt"} and hidden(out) == []
 
 
