@@ -79,7 +79,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "result_set", "ResultSet", "check_out_dir", "read_manifest",
+__all__ = ["atomic_path", "result_set", "ResultSet", "check_out_dir", "read_manifest", "proven",
            "write_text", "write_json", "write_csv", "write_response_csv", "save_figure",
            "MANIFEST", "JOURNAL"]
 
@@ -296,6 +296,18 @@ def read_manifest(out) -> dict:
     """
     data = _read_json(Path(out) / MANIFEST)
     return data if isinstance(data, dict) and isinstance(data.get("files"), dict) else {}
+
+
+def proven(out, names) -> list[str]:
+    """Those of ``names`` that the manifest of ``out`` proves: files nhcontrol wrote there,
+    unchanged since (what a later run may read back as its own)."""
+    out = Path(out)
+    entries = _entries(read_manifest(out))
+    try:
+        dev = os.stat(out).st_dev
+    except OSError:
+        return []
+    return [n for n in names if _plain(n) and _verified(out / n, entries.get(n), dev)]
 
 
 def _read_json(path: Path, limit: int = 1 << 24):

@@ -582,3 +582,21 @@ def test_reproduce_declares_the_comparison_figures_it_draws(monkeypatch):
     monkeypatch.setattr(comparison, "posture_figure", lambda pair, title: None)
     drawn = {f"{name}.png" for name in comparison._figures(AnyRun())}
     assert drawn == {n for n in rp._FILES["comparison"] if n.endswith(".png")}
+
+
+def test_reproduce_gathers_only_the_tables_the_manifest_proves(tmp_path):
+    """A crafted manifest cannot pull a user's text into results.md: its groups keep only
+    the files whose SHA-256 it gives (issue #27)."""
+    import hashlib
+
+    from nhcontrol.paper.reproduce import _previous_groups
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "table2.md").write_text("| a table |\n")
+    (out / "secret.md").write_text("a user's private text\n")
+    digest = hashlib.sha256(b"| a table |\n").hexdigest()
+    manifest = {"command": "reproduce", "groups": {"outputfeedback": ["table2.md", "secret.md"]},
+                "files": {"table2.md": {"bytes": 12, "sha256": digest},
+                          "secret.md": {"bytes": 22, "sha256": "0" * 64}}}
+    (out / io.MANIFEST).write_text(json.dumps(manifest))
+    assert _previous_groups(out) == {"outputfeedback": ["table2.md"]}

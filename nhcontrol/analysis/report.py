@@ -328,8 +328,11 @@ def other_ok(report: dict, est: str) -> bool:
     return bool(report.get("comparison", {}).get(f"{other}_hurwitz"))
 
 
-def write_analysis(analysis: Analysis, out) -> list:
+def write_analysis(analysis: Analysis, out, rs=None) -> list:
     """Write ``out/analysis.json`` and the figures as one result set; return their paths.
+
+    ``rs``: an open :class:`~nhcontrol.io.ResultSet` to write into instead
+    (opened with :func:`analysis_files` before the analysis).
 
     Figures: ``hgo_poles.png`` always; for tracking ``closed_loop_poles.png``
     and, when both loops are Hurwitz, ``bode_torque.png``, ``bode_aux.png``,
@@ -340,7 +343,7 @@ def write_analysis(analysis: Analysis, out) -> list:
     """
     from pathlib import Path
 
-    from ..io import result_set, save_figure, write_json, write_text
+    from ..io import result_set
     from . import plots
     out = Path(out)
     r, est = analysis.report, analysis.config.estimator
@@ -368,10 +371,26 @@ def write_analysis(analysis: Analysis, out) -> list:
             figs[f"tradeoff_{ref}.png"] = lambda ref=ref: plot_tradeoff(analysis.tradeoff, ref)
     names = ["analysis.json", *(["tradeoff.csv"] if analysis.tradeoff is not None else []),
              *figs]
-    with result_set(out, command="analyze", names=names) as rs:
-        write_json(r, rs.file("analysis.json"))
-        if analysis.tradeoff is not None:
-            write_text(tradeoff_csv(analysis.tradeoff), rs.file("tradeoff.csv"))
-        for name, make in figs.items():
-            save_figure(make(), rs.file(name))
-    return rs.paths
+    if rs is not None:  # a set opened before the analysis (the command line's)
+        _write(analysis, figs, rs)
+        return [rs.out / n for n in names]
+    with result_set(out, command="analyze", names=names) as opened:
+        _write(analysis, figs, opened)
+    return opened.paths
+
+
+def _write(analysis, figs, rs) -> None:
+    from ..io import save_figure, write_json, write_text
+    write_json(analysis.report, rs.file("analysis.json"))
+    if analysis.tradeoff is not None:
+        write_text(tradeoff_csv(analysis.tradeoff), rs.file("tradeoff.csv"))
+    for name, make in figs.items():
+        save_figure(make(), rs.file(name))
+
+
+def analysis_files() -> list[str]:
+    """Every file :func:`write_analysis` may write (checked in ``DIR`` before an analysis)."""
+    brk = [f"{kind}_{b}.png" for b in CHANNEL_NAMES for kind in ("bode", "nyquist")]
+    return ["analysis.json", "tradeoff.csv", "hgo_poles.png", "heading_poles.png",
+            "bode_heading.png", "nyquist_heading.png", "closed_loop_poles.png", *brk,
+            "margins_vs_eps.png", "tradeoff_circle.png", "tradeoff_posture.png"]

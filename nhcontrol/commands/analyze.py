@@ -9,6 +9,8 @@ from pathlib import Path
 from ..analysis import AnalysisConfig, analyze, write_analysis
 from ..analysis.loops import HGO_FAMILY, analysis_estimators
 from ..analysis.observer import DEFAULT_EPS_SWEEP
+from ..analysis.report import analysis_files
+from ..io import result_set
 from ..registry import ESTIMATORS, SYSTEMS
 from .args import out_dir, finite_float, float_list, name_value, positive_float, positive_int
 
@@ -180,13 +182,15 @@ def run(args) -> int:
                          uncertainty=args.uncertainty, gains=dict(args.gain),
                          observer=dict(args.observer))
     sweep = tradeoff_settings(args)
-    if sweep is None or args.workers == 1:
-        analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP, tradeoff=sweep)
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    with result_set(args.out, command="analyze", names=analysis_files()) as rs:  # DIR first
+        if sweep is None or args.workers == 1:
             analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP,
-                               tradeoff={**sweep, "executor": pool})
-    written = write_analysis(analysis, args.out)
+                               tradeoff=sweep)
+        else:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                analysis = analyze(cfg, eps_values=args.eps_sweep or DEFAULT_EPS_SWEEP,
+                                   tradeoff={**sweep, "executor": pool})
+        written = write_analysis(analysis, args.out, rs)
     line = summary_line(analysis.report)
     if analysis.tradeoff is not None:
         line += "; " + tradeoff_line(analysis.report["tradeoff"])

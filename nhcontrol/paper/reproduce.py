@@ -101,8 +101,11 @@ def reproduce(out_dir, only=None) -> list[Path]:
 
 
 def _previous_groups(out_dir) -> dict:
-    """The groups of the set in ``out_dir`` and their files, from its manifest."""
-    from ..io import read_manifest
+    """The groups of the set in ``out_dir`` and their files, from its manifest: only the
+    files it proves (:func:`nhcontrol.io.proven`), whose tables ``results.md`` may gather."""
+    from ..io import proven, read_manifest
     groups = read_manifest(out_dir).get("groups", {})
-    return {g: list(v) for g, v in groups.items() if g in GROUPS and isinstance(v, list)} \
-        if isinstance(groups, dict) else {}
+    if not isinstance(groups, dict):
+        return {}
+    return {g: proven(out_dir, [n for n in v if isinstance(n, str)])
+            for g, v in groups.items() if g in GROUPS and isinstance(v, list)}
