@@ -18,7 +18,7 @@ LOOP_OUTPUTS = ("x", "y", "theta", "omega_r", "omega_l", "x_ref", "y_ref", "thet
                 "tau_r", "tau_l", "taud_r", "taud_l", "x_meas", "y_meas", "theta_meas",
                 "x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat",
                 "s1", "z", "s2", "D", "c1_margin", "tau_act_r", "tau_act_l",
-                "meas_fresh", "omega_r_enc", "omega_l_enc")
+                "meas_fresh", "omega_r_enc", "omega_l_enc", "v", "omega")
 
 
 def closed_loop(plant: ct.NonlinearIOSystem, reference: ct.NonlinearIOSystem,

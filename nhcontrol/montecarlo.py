@@ -3,7 +3,7 @@
 Draw ``i`` of a study with seed ``s`` uses its own random stream,
 ``SeedSequence(s, spawn_key=(i,))`` (what ``SeedSequence(s).spawn(n)[i]``
 gives): each true physical parameter uniform within ±F of nominal
-(:meth:`WMRParameters.sample`), then the disturbance phase uniform in
+(the nominal parameters' ``sample``), then the disturbance phase uniform in
 [0, 2π). A draw's numbers depend on (seed, i) only, and every draw runs the
 same compiled code from the same inputs, so the table does not depend on
 how the draws are chunked or which executor runs them: on one machine it is
@@ -65,15 +65,13 @@ from .simulate import build, run_loop
 from .checks import check_memory, number, output_times, pose, seed as check_seed
 from .checks import solver_options, whole
 from .spec import resolve
-from .systems.wmr import PARAMETER_NAMES, WMRParameters, wheel_to_body
+from .systems.wmr import WMRParameters
 
 __all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "run_chunk", "PERCENTILES",
            "OUTCOMES"]
 
 #: Percentiles reported in the summary.
 PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
-#: Columns of a draw's inputs, first in the table.
-DRAW_COLUMNS = ("draw",) + PARAMETER_NAMES + ("dist_phase",)
 #: Outcome columns: 1 if the draw did not finish, its :data:`OUTCOMES` code, the time
 #: it stopped [s], the solver's right-hand sides.
 STATUS_COLUMNS = ("diverged", "status", "t_stop", "nfev")
@@ -107,6 +105,8 @@ class ChunkTask:
     indices: np.ndarray
     plants: np.ndarray
     phases: np.ndarray
+    #: The system's parameter names, in the order of ``plants``' columns.
+    parameter_names: tuple
     #: Loop params each draw sets: the true plant's, and those that follow it.
     override_names: tuple
     overrides: np.ndarray
@@ -130,16 +130,14 @@ def _wrap(a):
 
 
 def _run_compiled(task, plant, params):
-    """One draw on the fast path: outputs (with v, ω), their labels, outcome."""
+    """One draw on the fast path: outputs (the plant's include v, ω), their labels, outcome."""
     fl = task.base.with_params(params)
     if "dt" in fl.settings:
         sig, status, t_stop, nfev = _run_sampled_draw(fl, task)
     else:
         states, status, t_stop, counts = integrate(fl, task.timepts, *task.tolerances)
         sig, nfev = signals(fl, task.timepts, states), counts[0]
-    idx = {name: k for k, name in enumerate(fl.output_labels)}
-    v, w = wheel_to_body(sig[idx["omega_r"]], sig[idx["omega_l"]], plant)
-    return np.vstack([sig, v, w]), [*fl.output_labels, "v", "omega"], status, t_stop, nfev
+    return sig, list(fl.output_labels), status, t_stop, nfev
 
 
 def _run_sampled_draw(fl, task):
@@ -156,7 +154,7 @@ def _run_sampled_draw(fl, task):
 def _run_python_control(task, plant, params):
     """One draw of a loop without kernels, on python-control (threads only)."""
     rtol, atol, max_step, bound = task.tolerances
-    labels = [*task.base.loop.output_labels, "v", "omega"]
+    labels = list(task.base.loop.output_labels)
     try:
         resp = run_loop(task.base, task.timepts, method="LSODA", rtol=rtol, atol=atol,
                         max_step=max_step, bound=bound, params=params)
@@ -228,7 +226,8 @@ class MonteCarloResult:
     Attributes
     ----------
     table : dict of str to array
-        One entry per draw: ``draw``, the true ``r, m, L, d, I``,
+        One entry per draw: ``draw``, the true parameters under the
+        system's own names (``r, m, L, d, I`` for the WMR),
         ``dist_phase``, ``diverged`` (1: did not finish), ``status``
         (:data:`OUTCOMES`), ``t_stop`` [s], ``nfev`` and the metrics of
         :func:`nhcontrol.metrics.metrics` (NaN for a failed draw): the same
@@ -463,8 +462,10 @@ def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, tr
     truth = [spec.truth_params(d[0]) for d in draws]
     names = tuple(truth[0])
     values = np.array([[t[k] for k in names] for t in truth])
+    parameter_names = tuple(spec.nominal.to_params(""))
     return [ChunkTask(base, np.arange(i, min(i + chunk_size, n)), plants[i:i + chunk_size],
-                      phases[i:i + chunk_size], names, values[i:i + chunk_size], timepts,
+                      phases[i:i + chunk_size], parameter_names, names,
+                      values[i:i + chunk_size], timepts,
                       tolerances, transient, stride)
             for i in range(0, n, chunk_size)]
 
@@ -563,8 +564,8 @@ def _reference_path(base, t) -> np.ndarray:
 
 def _metric_names(task: ChunkTask) -> list[str]:
     """The metric columns of this loop, whether or not any draw finished."""
-    labels = [*(task.base.output_labels if isinstance(task.base, FastLoop)
-                else task.base.loop.output_labels), "v", "omega"]
+    labels = list(task.base.output_labels if isinstance(task.base, FastLoop)
+                  else task.base.loop.output_labels)
     zeros = SimpleNamespace(time=task.timepts, output_labels=labels,
                             outputs=np.zeros((len(labels), task.timepts.size)))
     return list(metrics(zeros, transient=task.transient))
@@ -576,7 +577,7 @@ def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
     metric_names = _metric_names(tasks[0])
     table = {"draw": np.concatenate([t.indices for t in tasks]).astype(float)}
     plants = np.concatenate([t.plants for t in tasks])
-    for j, name in enumerate(PARAMETER_NAMES):
+    for j, name in enumerate(tasks[0].parameter_names):
         table[name] = plants[:, j]
     table["dist_phase"] = np.concatenate([t.phases for t in tasks])
     for name in STATUS_COLUMNS + tuple(metric_names):

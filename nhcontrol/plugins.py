@@ -18,7 +18,7 @@ See ``docs/extending.md`` for a worked example (the super-twisting observer).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 from .exceptions import KernelError, RegistryError
 from .registry import (CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS, ControllerEntry,
@@ -97,8 +97,7 @@ def register_controller(name: str, build: Callable, gains: Callable[[str], Any],
 
 def register_estimator(name: str, build: Callable, *, gains: Callable | None = None,
                        validate: Callable | None = None, measures: bool = True,
-                       discrete: bool = False, uses_eps: bool = False,
-                       follows_plant: Mapping[str, str] | None = None, help: str = "",
+                       discrete: bool = False, uses_eps: bool = False, help: str = "",
                        replace: bool = False) -> EstimatorEntry:
     """Register an estimator.
 
@@ -108,9 +107,10 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     build : callable
         ``build(spec) -> NonlinearIOSystem`` with outputs ``x_hat, y_hat,
         theta_hat, v_hat, omega_hat`` and inputs ``x_meas, y_meas,
-        theta_meas, tau_r, tau_l`` (or the plant states, ``measures=False``);
+        theta_meas, tau_r, tau_l`` (or the plant's ``x, y, theta, v, omega``,
+        ``measures=False``);
         its ``initial_state`` attribute, if any, is its initial state.
-    gains, validate, measures, discrete, uses_eps, follows_plant
+    gains, validate, measures, discrete, uses_eps
         See :class:`~nhcontrol.registry.EstimatorEntry`.
     help : str
     replace : bool
@@ -120,7 +120,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     RegistryError, KernelError
     """
     entry = EstimatorEntry(name, build, gains, validate, measures, discrete, uses_eps,
-                           dict(follows_plant or {}), help)
+                           help=help)
 
     def probe():
         _signals(build(resolve("circle", estimator=name)), ESTIMATE_SIGNALS, "estimator", name)

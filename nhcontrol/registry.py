@@ -106,9 +106,6 @@ class EstimatorEntry:
         A discrete-time block: the whole loop runs sampled.
     uses_eps : bool
         ``eps`` (the high-gain parameter) applies to it.
-    follows_plant : mapping
-        Block params that take the true plant's values (state feedback
-        converts wheel speeds with the true r, L): ``{param: plant name}``.
     discrete_form : callable or None
         ``discrete_form(spec, Ts, method) -> NonlinearIOSystem``: the
         estimator as a discrete-time block at sample time ``Ts``, stepped by
@@ -128,7 +125,6 @@ class EstimatorEntry:
     measures: bool = True
     discrete: bool = False
     uses_eps: bool = False
-    follows_plant: Mapping[str, str] = field(default_factory=dict)
     help: str = ""
     discrete_form: Callable[[Any, float, str], Any] | None = None
 

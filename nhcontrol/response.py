@@ -8,7 +8,6 @@ import importlib.metadata
 import control as ct
 import numpy as np
 
-from .systems.wmr import wheel_to_body
 
 __all__ = ["ClosedLoopResponse", "closed_loop_response", "describe_state", "versions"]
 
@@ -60,19 +59,18 @@ def _versions() -> dict[str, str]:
 
 
 def closed_loop_response(resp, setup, extra_params: dict | None = None) -> ct.TimeResponseData:
-    """``resp`` with the true forward and angular speed appended as outputs ``v, omega``.
+    """``resp`` as a :class:`ClosedLoopResponse` with the run's record.
 
-    ``resp.params`` holds the loop's settings (:meth:`~nhcontrol.spec.LoopSpec.settings`)
-    and ``extra_params`` (the method that ran it, solver counts).
+    The true forward and angular speed ``v, omega`` are the plant block's own
+    outputs (it computes them from its state and true parameters).
+    ``resp.params`` holds the loop's settings
+    (:meth:`~nhcontrol.spec.LoopSpec.settings`) and ``extra_params`` (the
+    method that ran it, solver counts).
     """
     spec = setup.spec
-    i = resp.output_labels.index
-    p = dict(zip(spec.true.to_params("").keys(), spec.true.array))
-    v, w = wheel_to_body(resp.outputs[i("omega_r")], resp.outputs[i("omega_l")],
-                         np.array([p["r"], 0.0, p["L"]]))  # the wheels' radius and half-track
     return ClosedLoopResponse(
-        resp.time, np.vstack([resp.outputs, v, w]), resp.states, None, issiso=False,
-        output_labels=[*resp.output_labels, "v", "omega"], state_labels=resp.state_labels,
+        resp.time, resp.outputs, resp.states, None, issiso=False,
+        output_labels=list(resp.output_labels), state_labels=resp.state_labels,
         title=f"{spec.path.name}: {spec.controller.name} + {spec.estimator.name}",
         sysname=setup.loop.name,
         params={**spec.settings(), **(extra_params or {}), "versions": versions()},

@@ -132,11 +132,9 @@ class LoopSpec:
         return self.reference.scenario
 
     def truth_params(self, true) -> dict[str, float]:
-        """Block params that follow the true plant ``true`` (a Monte Carlo draw)."""
-        out = true.to_params("plant_")
-        values = dict(zip(true.to_params("").keys(), true.array))
-        out |= {k: float(values[n]) for k, n in self.estimator.follows_plant.items()}
-        return out
+        """Block params that follow the true plant ``true`` (a Monte Carlo draw): the
+        plant's own, since every other block sees the plant through its outputs."""
+        return true.to_params("plant_")
 
     def settings(self) -> dict:
         """A JSON-able record of every setting (what ``summary.json`` stores)."""

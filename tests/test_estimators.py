@@ -229,16 +229,22 @@ def test_bad_gain_passed_as_simulation_param_raises():
 
 def test_state_estimator_passes_the_state_through(rng):
     blk = est.state_estimator()
-    assert blk.nstates == 0
-    assert blk.input_labels == TRUTH
+    assert blk.nstates == 0 and not blk.params
+    assert blk.input_labels == ["x", "y", "theta", "v", "omega"]
     assert blk.output_labels == list(est.ESTIMATE_SIGNALS)
-    assert set(blk.params) == {"est_r", "est_L"}
-    x = random_states(rng, 1)[0]
-    v, w = wmr.wheel_to_body(x[3], x[4], P0)
-    np.testing.assert_allclose(blk.output(0, [], x), [*x[:3], v, w])
+    u = rng.normal(size=5)
+    np.testing.assert_array_equal(blk.output(0, [], u), u)
+
+
+def test_the_plant_outputs_its_true_body_speeds(rng):
+    """v, ω from the wheel speeds at the plant's own (true) parameters, not the nominal."""
     true = WMRParameters().scaled(1.2)
-    v, w = wmr.wheel_to_body(x[3], x[4], true.array)
-    np.testing.assert_allclose(est.state_estimator(true).output(0, [], x), [*x[:3], v, w])
+    plant = wmr_plant(true)
+    assert plant.output_labels == [*TRUTH, "v", "omega"]
+    x = random_states(rng, 1)[0]
+    r, L = true.r, true.L
+    want = [*x, r * (x[3] + x[4]) / 2, r * (x[3] - x[4]) / (2 * L)]
+    np.testing.assert_allclose(plant.output(0, x, np.zeros(4)), want, rtol=1e-15)
 
 
 # ---------------------------------------------------------------- sensor

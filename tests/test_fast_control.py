@@ -64,7 +64,7 @@ def test_run_metrics_are_the_metrics_of_the_response(circle):
     got, sig, status, t_stop, counts = fast.run_metrics(fast.fast_loop(circle), t)
     want = metrics(run_loop(circle, t, method="fast"), transient=5.0)
     assert status == 0 and got == want
-    assert sig.shape == (len(fast.fast_loop(circle).output_labels) + 2, t.size)
+    assert sig.shape == (len(fast.fast_loop(circle).output_labels), t.size)
 
 
 _CHILD = textwrap.dedent("""

@@ -17,8 +17,7 @@ from nhcontrol.blocks import estimators as est
 from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller, estimate_to_normal
 from nhcontrol import DerivedParameters, simulate
 from nhcontrol.blocks.generic import (DerivedModel, derived_bsmc_controller,
-                                      derived_hgo_estimator, derived_plant,
-                                      derived_state_estimator)
+                                      derived_hgo_estimator, derived_plant)
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.blocks.references import circle
 from nhcontrol.metrics import position_error
@@ -85,21 +84,22 @@ def test_wmr_model_coordinates_and_torque_equal_closed_forms(rng, wmr_model):
 def test_wmr_blocks_equal_hand_written_blocks(rng, wmr_model):
     system = wmr_model.system
     pairs = [(derived_plant(system, TRUE.array), wmr_plant(TRUE)),
-             (derived_state_estimator(wmr_model, TRUE.array), est.state_estimator(TRUE)),
              (derived_bsmc_controller(wmr_model, BSMCGains(delta=0.01)),
               bsmc_controller(BSMCGains(delta=0.01)))]
     for mine, theirs in pairs:
         assert (mine.input_labels, mine.output_labels, mine.state_labels) == (
             theirs.input_labels, theirs.output_labels, theirs.state_labels)
         assert set(theirs.params) <= set(mine.params)
-    (plant, plant_h), (state, state_h), (ctrl, ctrl_h) = pairs
+    (plant, plant_h), (ctrl, ctrl_h) = pairs
     path = circle()
     for x, e in zip(random_states(rng, 50), random_estimates(rng, 50)):
         u = np.concatenate([rng.uniform(-10, 10, 2), rng.uniform(-5, 5, 2)])
         want = plant_h.dynamics(0, x, u)
         np.testing.assert_allclose(plant.dynamics(0, x, u), want, rtol=1e-10,
                                    atol=1e-10 * np.abs(want).max())
-        np.testing.assert_allclose(state.output(0, [], x), state_h.output(0, [], x), rtol=1e-12)
+        # the body speeds every plant outputs: the derived q̇ = C ϖ against the closed form
+        np.testing.assert_allclose(plant.output(0, x, u), plant_h.output(0, x, u), rtol=1e-12,
+                                   atol=1e-12)
         ref = path(rng.uniform(0, 100))
         e[:3] = ref[:3] + rng.normal(0, [0.1, 0.1, 0.2])  # near the path: C1 holds
         want = ctrl_h.output(0, [], np.concatenate([e, ref]))
@@ -340,19 +340,18 @@ def _rel(got, want):
 
 @pytest.mark.parametrize("which", ["wmr", "ddr"])
 def test_compiled_kernels_equal_the_lambdified_path(rng, wmr_model, ddr, which):
-    """Plant rhs, state estimator, controller, HGO rhs/out: 1e-10 relative at random states."""
+    """Plant rhs and outputs, controller, HGO rhs/out: 1e-10 relative at random states."""
     model, p = (wmr_model, TRUE.array) if which == "wmr" else (ddr, DDR_COUPLED)
     states = random_states(rng, 40) if which == "wmr" else ddr_states(rng, 40)
     system = model.system
     plant = derived_plant(system, p), derived_plant(system, p, compiled=False)
-    state = derived_state_estimator(model, p), derived_state_estimator(model, p, compiled=False)
     gains = BSMCGains(delta=0.01, tau_max=1e6)
     ctrl = (derived_bsmc_controller(model, gains, p),
             derived_bsmc_controller(model, gains, p, compiled=False))
     hgo = (derived_hgo_estimator(model, **est.HGO_POSTURE, p0=p, xhat0=est.XHAT0_POSTURE),
            derived_hgo_estimator(model, **est.HGO_POSTURE, p0=p, xhat0=est.XHAT0_POSTURE,
                                  compiled=False))
-    for fast, slow in (plant, state, ctrl, hgo):
+    for fast, slow in (plant, ctrl, hgo):
         assert fast.kernels is not None and not hasattr(slow, "kernels")
         assert (fast.input_labels, fast.output_labels, fast.state_labels, fast.params) == (
             slow.input_labels, slow.output_labels, slow.state_labels, slow.params)
@@ -363,8 +362,8 @@ def test_compiled_kernels_equal_the_lambdified_path(rng, wmr_model, ddr, which):
         pk = plant[0].kernels.rhs(0.0, x, u, p)  # the kernel itself, and through the block
         worst["plant"] = max(worst.get("plant", 0), _rel(pk, plant[1].dynamics(0, x, u)),
                              _rel(plant[0].dynamics(0, x, u), plant[1].dynamics(0, x, u)))
-        worst["state"] = max(worst.get("state", 0), _rel(state[0].output(0, [], x),
-                                                          state[1].output(0, [], x)))
+        worst["plant_out"] = max(worst.get("plant_out", 0), _rel(plant[0].output(0, x, u),
+                                                                  plant[1].output(0, x, u)))
         ref = path(rng.uniform(0, 100))
         e[:3] = ref[:3] + rng.normal(0, [0.1, 0.1, 0.2])
         inp = np.concatenate([e, ref])
@@ -422,10 +421,9 @@ def test_inertial_drive_runs_compiled_and_a_draw_equals_python_control():
     true = _draw(0, 1, 0.2, spec.nominal)[0]
     prm = spec.truth_params(true)
     names = [str(s) for s in inertial_ddr_description().params]
-    # the draw reaches every plant parameter; of the pass-through only r, L follow it,
-    # and they are all its (v, ω) = C(r, L) ϖ reads
-    assert {k for k in prm if k.startswith("plant_")} == {"plant_" + n for n in names}
-    assert {k for k in prm if k.startswith("est_")} == {"est_r", "est_L"}
+    # the draw reaches every plant parameter, and only those: the pass-through reads the
+    # plant's own (v, ω) outputs
+    assert set(prm) == {"plant_" + n for n in names}
     setup = build(spec)
     t = np.linspace(0, 2, 201)
     fast = run_loop(setup, t, method="fast", rtol=1e-10, atol=1e-12, params=prm)

@@ -50,14 +50,12 @@ def test_draws_are_uniform_in_the_band_and_streams_by_index():
 
 @pytest.mark.parametrize("estimator", ["hgo", "state"])
 def test_a_draw_is_the_python_control_loop_with_those_parameters(estimator):
-    """A draw sets the params the blocks read (plant_*, dist_phase; est_r, est_L:
-    state feedback is exact, as built by simulate.build): spec.truth_params."""
+    """A draw sets the params the blocks read (plant_*, dist_phase; state feedback reads
+    the plant's own v, omega outputs): spec.truth_params."""
     setup = build("circle", estimator=estimator, uncertainty=0.0)
     plant, phase = draw_parameters(0, 1, 0.2)
     t = np.arange(0.0, 1.0 + 1e-9, 0.01)
     params = {f"plant_{n}": v for n, v in zip(PARAMETER_NAMES, plant)} | {"dist_phase": phase}
-    if estimator == "state":
-        params |= {"est_r": plant[0], "est_L": plant[2]}
     assert setup.spec.truth_params(WMRParameters(*plant)) | {"dist_phase": phase} == params
     states, status, *_ = integrate(fast_loop(setup).with_params(params), t, 1e-10, 1e-12)
     slow = ct.input_output_response(setup.loop, t, 0, setup.x0, params=params,

@@ -79,7 +79,8 @@ def error_plant(true=None, torque_inputs: Sequence[str] = ("tau_r", "tau_l"),
     control.NonlinearIOSystem
         States :data:`ERROR_STATES`; inputs the two torques then
         :data:`REF_SIGNALS`; outputs the plant state (the WMR's ``x, y,
-        theta, omega_r, omega_l``) at ``T⁻¹(zr + e)``.
+        theta, omega_r, omega_l``) at ``T⁻¹(zr + e)``, then its body speeds
+        ``v, omega``, as every plant block.
     """
     model = model or WMRModel()
     p = (true or WMRParameters()).array
@@ -90,11 +91,18 @@ def error_plant(true=None, torque_inputs: Sequence[str] = ("tau_r", "tau_l"),
         z = reference_state(ref) + e
         return model.nf_rhs(z, u[:2], no_disturbance, p) - reference_rate(ref)
 
+    states = list(model.state_labels)
+    speeds = [n for n in ("v", "omega") if n not in states]
+
     def outfcn(t, e, u, prm):
-        return model.state_from_normal(reference_state(u[2:]) + e, p)
+        z = reference_state(u[2:]) + e
+        # y2 = x cos θ + y sin θ gives ξ22 = v − ω η1, and ξ12 = ω, for every system
+        # of the class in the BSMC's coordinates
+        body = {"v": z[4] + z[2] * z[0], "omega": z[2]}
+        return np.concatenate([model.state_from_normal(z, p), [body[n] for n in speeds]])
 
     return ct.nlsys(updfcn, outfcn, name=name, states=list(ERROR_STATES),
-                    inputs=[*torque_inputs, *REF_SIGNALS], outputs=list(model.state_labels))
+                    inputs=[*torque_inputs, *REF_SIGNALS], outputs=states + speeds)
 
 
 def error_observer(block: ct.NonlinearIOSystem, input_names: Sequence[str] | None = None,

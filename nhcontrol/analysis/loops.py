@@ -53,7 +53,7 @@ import numpy as np
 from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
                            estimate_to_normal, TERM_NAMES)
 from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, extend_hgo_gains,
-                                 observer_estimator, state_estimator)
+                                 observer_estimator)
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..registry import ESTIMATORS, SYSTEMS
@@ -434,9 +434,7 @@ def linearizing_layer(gains: BSMCGains, nominal, aux_inputs=("u1", "u2"),
 
 def _estimator_blocks(cfg: AnalysisConfig):
     """Sensor and estimator; an observer in reference-relative coordinates ê."""
-    if cfg.estimator == "state":  # exact (v, ω): the true parameters
-        return [cfg.own_block("estimator", "state") or state_estimator(cfg.true_params)]
-    if not cfg.entry.measures:  # another estimator that reads the plant state
+    if not cfg.entry.measures:  # it reads the plant's outputs (state feedback)
         return [cfg.entry.build(cfg.spec)]
     return [sensor(), error_observer(cfg.observer_block(), name="estimator")]
 

@@ -16,8 +16,7 @@ from .references import Path, circle, lemniscate, path_from_callable, posture, r
 from .sensors import sensor
 
 #: From :mod:`.generic` (blocks of a derived normal form), imported lazily.
-_GENERIC = ("DerivedModel", "derived_plant", "derived_bsmc_controller", "derived_hgo_estimator",
-            "derived_state_estimator")
+_GENERIC = ("DerivedModel", "derived_plant", "derived_bsmc_controller", "derived_hgo_estimator")
 
 __all__ = ["wmr_plant", "reference_generator", "disturbance_source", "sensor",
            "state_estimator", "hgo_estimator", "ehgo_estimator", "ekf_estimator", "sta_estimator",

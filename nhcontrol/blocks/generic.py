@@ -11,8 +11,8 @@ robot of the class runs in the same loops as the paper's WMR:
 * :class:`DerivedModel` - the derived normal form in the coordinates the
   BSMC of :mod:`~nhcontrol.blocks.bsmc` works in; checks that the system
   fits that controller (see below).
-* :func:`derived_state_estimator`, :func:`derived_bsmc_controller`,
-  :func:`derived_hgo_estimator` - state pass-through, BSMC (the existing
+* :func:`derived_bsmc_controller`, :func:`derived_hgo_estimator` - the
+  BSMC (the existing
   :func:`~nhcontrol.blocks.bsmc.bsmc_terms` kernel for u, then
   τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the *derived* nominal terms) and the HGO of
   Eq. 72 (the injection terms of
@@ -53,9 +53,10 @@ from .compiled import BlockKernels, compiled_block
 from .estimators import (ESTIMATOR_INPUTS, HGO_GAIN_NAMES, HGO_PREFIX, HGO_STATES,
                          estimate_output, hgo_initial_state, hgo_injection,
                          validate_hgo_gains)
+from .plant import BODY_SPEEDS
 from .references import REF_SIGNALS
 
-__all__ = ["DerivedModel", "derived_plant", "derived_state_estimator",
+__all__ = ["DerivedModel", "derived_plant", "output_kernel", "pose_index",
            "derived_bsmc_controller", "derived_hgo_estimator", "system_params",
            "CONTROLLER_OUTPUTS", "generate_kernel", "plant_kernels"]
 
@@ -179,10 +180,6 @@ def solve_small(a, b):
     return x
 
 
-@kernel
-def _state_out(t, x, u, p):
-    """Output kernel of a plant: its state."""
-    return x.copy()
 
 
 @kernel
@@ -231,6 +228,54 @@ def plant_kernels(system: NonholonomicSystem) -> BlockKernels:
 
 #: Block kernels made inside a function: compiled in memory (not cached on disk).
 kernel_inline = njit(error_model="numpy")
+
+
+def pose_index(system: NonholonomicSystem, pose=None) -> list[int]:
+    """Positions of the pose ``(x, y, θ)`` in ``system.q`` (default its first three)."""
+    pose = tuple(system.q[:3] if pose is None else pose)
+    if len(pose) != 3 or not set(pose) <= set(system.q):
+        raise ValueError(f"pose must be three of the coordinates {system.q}, got {pose}")
+    return [system.q.index(s) for s in pose]
+
+
+def body_speed_names(system: NonholonomicSystem) -> list[str]:
+    """The body speeds a plant outputs beside its state: ``v, omega``, except where a
+    state of that name is the body speed itself (checked by :func:`derived_plant`)."""
+    states = {str(s) for s in system.x}
+    return [n for n in BODY_SPEEDS if n not in states]
+
+
+def output_kernel(system: NonholonomicSystem, pose=None):
+    """A plant's output kernel: its state, then ``v = ẋ cos θ + ẏ sin θ`` and ``ω = θ̇``
+    (q̇ = C ϖ at the true parameters) where the state does not carry them; made once."""
+    ix, iy, ith = pose_index(system, pose)
+    cache = system.__dict__.setdefault("_nhcontrol_output_kernels", {})
+    if (ix, iy, ith) in cache:
+        return cache[ix, iy, ith]
+    n_x = system.n + system.k
+    states = [str(s) for s in system.x]
+    extra = [n for n in BODY_SPEEDS if n not in states]
+    want_v, want_w = "v" in extra, "omega" in extra
+    n_out = n_x + len(extra)
+    qdot = generate_kernel("derived_qdot", [("x", list(system.x)), ("p", list(system.params))],
+                           [system.qdot_expr])
+
+    @kernel_inline
+    def out(t, x, u, p):
+        y = np.empty(n_out)
+        for i in range(n_x):
+            y[i] = x[i]
+        qd = qdot(x, p)
+        th = x[ith]
+        k = n_x
+        if want_v:
+            y[k] = qd[ix] * math.cos(th) + qd[iy] * math.sin(th)
+            k += 1
+        if want_w:
+            y[k] = qd[ith]
+        return y
+    cache[ix, iy, ith] = out
+    return out
 
 
 def _finite_check(label: str, names: Sequence[str]):
@@ -435,7 +480,8 @@ class DerivedModel:
 def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
                   inputs: Sequence[str] = ("tau_r", "tau_l"),
                   disturbances: Sequence[str] = ("taud_r", "taud_l"),
-                  prefix: str = "plant_", compiled: bool = True) -> ct.NonlinearIOSystem:
+                  prefix: str = "plant_", compiled: bool = True,
+                  pose: Sequence[sp.Symbol] | None = None) -> ct.NonlinearIOSystem:
     """Any system of the class (Eq. 10) as a ``NonlinearIOSystem``.
 
     Parameters
@@ -451,12 +497,20 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
         sympy expressions (:func:`plant_kernels`), so it runs on the fast
         path; False: the lambdified NumPy model (``system.rhs()``), for
         reference.
+    pose : three symbols of ``system.q``, optional
+        The pose ``(x, y, θ)`` (default the first three coordinates).
 
     Returns
     -------
     control.NonlinearIOSystem
-        States and outputs named after ``system.x`` (for the WMR
-        ``x, y, theta, omega_r, omega_l``, as :func:`~nhcontrol.blocks.plant.wmr_plant`).
+        States named after ``system.x``; outputs the states, then the body
+        speeds ``v = ẋ cos θ + ẏ sin θ`` and ``ω = θ̇`` at the true
+        parameters (a state named ``v`` or ``omega`` must be that speed).
+
+    Raises
+    ------
+    ValueError
+        If a state named ``v`` or ``omega`` is not the body speed of that name.
     """
     if len(inputs) != system.k or len(disturbances) != system.k:
         raise ValueError(f"{system.name} has {system.k} inputs: give {system.k} input and "
@@ -464,19 +518,55 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     prm0 = system_params(system, params, prefix)
     names, default = list(prm0), np.array(list(prm0.values()))
     states = [str(s) for s in system.x]
+    outputs = states + body_speed_names(system)
+    _check_named_speeds(system, pose, default)
     if compiled:
-        kernels = BlockKernels(out=_state_out, rhs=plant_kernels(system), params=tuple(names),
-                               feedthrough=False)
-        return compiled_block(kernels, inputs=[*inputs, *disturbances], outputs=states,
+        kernels = BlockKernels(out=output_kernel(system, pose), rhs=plant_kernels(system),
+                               params=tuple(names), feedthrough=False)
+        return compiled_block(kernels, inputs=[*inputs, *disturbances], outputs=outputs,
                               states=states, params=prm0, name=name,
                               validate=_finite_check(f"block {name!r}", names))
     f, k = system.rhs(), system.k
+    speeds = _speeds_fn(system, pose)
 
     def updfcn(t, x, u, prm):
         return f(x, u[:k], u[k:], _vector(prm, names, default))
 
-    return ct.nlsys(updfcn, lambda t, x, u, prm: x, name=name, states=states, outputs=states,
+    def outfcn(t, x, u, prm):
+        return np.concatenate([x, speeds(x, _vector(prm, names, default))])
+
+    return ct.nlsys(updfcn, outfcn, name=name, states=states, outputs=outputs,
                     inputs=[*inputs, *disturbances], params=prm0)
+
+
+def _speeds_fn(system: NonholonomicSystem, pose=None):
+    """NumPy form of the body-speed outputs of :func:`output_kernel`."""
+    ix, iy, ith = pose_index(system, pose)
+    extra = body_speed_names(system)
+
+    def speeds(x, p):
+        qdot = system.reduced_terms(x, p)[0]
+        v = qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith])
+        return np.array([{"v": v, "omega": qdot[ith]}[n] for n in extra], dtype=float)
+    return speeds
+
+
+def _check_named_speeds(system: NonholonomicSystem, pose, p) -> None:
+    """A state named ``v`` or ``omega`` must equal that body speed (at generic states)."""
+    states = [str(s) for s in system.x]
+    named = [n for n in BODY_SPEEDS if n in states]
+    if not named:
+        return
+    ix, iy, ith = pose_index(system, pose)
+    rng = np.random.default_rng(0)
+    for x in rng.uniform(-1.0, 1.0, (4, len(states))):
+        qdot = system.reduced_terms(x, p)[0]
+        speed = {"v": qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith]),
+                 "omega": qdot[ith]}
+        for n in named:
+            if not np.isclose(x[states.index(n)], speed[n], rtol=1e-9, atol=1e-12):
+                raise ValueError(f"{system.name}: its state {n!r} is not the body speed "
+                                 f"{n} (plants output v and omega); rename that coordinate")
 
 
 def _model_kernel(model: DerivedModel, what: str):
@@ -553,28 +643,6 @@ def derived_torque(u1, u2, tm):
     tau[0] = (tm[7] * b0 - tm[5] * b1) / det
     tau[1] = (tm[4] * b1 - tm[6] * b0) / det
     return tau
-
-
-def derived_state_estimator(model: DerivedModel, params=None, name: str = "estimator",
-                            compiled: bool = True) -> ct.NonlinearIOSystem:
-    """State feedback: the plant state to ``x_hat … omega_hat`` (params ``est_<name>``).
-
-    Pass the plant's true parameters for exact (v, ω). ``compiled=False``:
-    the lambdified NumPy form (:meth:`DerivedModel.estimate_from_state`).
-    """
-    prm0 = system_params(model.system, params, "est_")
-    names, default = list(prm0), np.array(list(prm0.values()))
-    inputs = [str(s) for s in model.system.x]
-    if compiled:
-        kernels = BlockKernels(out=_model_kernel(model, "state_out"), params=tuple(names))
-        return compiled_block(kernels, inputs=inputs, outputs=ESTIMATE_SIGNALS, params=prm0,
-                              name=name, validate=_finite_check(f"block {name!r}", names))
-
-    def outfcn(t, x, u, prm):
-        return model.estimate_from_state(u, _vector(prm, names, default))
-
-    return ct.nlsys(None, outfcn, name=name, inputs=inputs,
-                    outputs=list(ESTIMATE_SIGNALS), params=prm0)
 
 
 def derived_bsmc_controller(model: DerivedModel, gains: BSMCGains | None = None, nominal=None,

@@ -7,13 +7,17 @@ import numpy as np
 
 from ..kernel import kernel
 from ..registry import SYSTEMS, SystemEntry
-from ..systems.wmr import PARAMETER_NAMES, WMRModel, WMRParameters, plant_derivative
+from ..systems.wmr import (PARAMETER_NAMES, WMRModel, WMRParameters, plant_derivative,
+                           wheel_to_body)
 from .compiled import BlockKernels, compiled_block
 
 __all__ = ["wmr_plant", "wmr_plant_rhs", "wmr_plant_rhs_tuple", "state_output",
-           "state_output_tuple", "PLANT_STATES", "PLANT_INPUTS", "PLANT_PREFIX"]
+           "state_output_tuple", "PLANT_STATES", "PLANT_INPUTS", "PLANT_PREFIX", "BODY_SPEEDS"]
 
 PLANT_STATES = ("x", "y", "theta", "omega_r", "omega_l")
+#: Outputs every plant of the class has beside its state: the true forward and
+#: angular speed of the pose, which the metrics and state feedback read.
+BODY_SPEEDS = ("v", "omega")
 PLANT_INPUTS = ("tau_r", "tau_l", "taud_r", "taud_l")
 PLANT_PREFIX = "plant_"
 
@@ -33,8 +37,9 @@ def wmr_plant_rhs(t, x, u, p):
 
 @kernel
 def state_output_tuple(t, x, u, p):
-    """Block kernel: the outputs are the (five) states."""
-    return x[0], x[1], x[2], x[3], x[4]
+    """Block kernel: the (five) states, then the body speeds ``v, omega`` at the true ``p``."""
+    v, w = wheel_to_body(x[3], x[4], p)
+    return x[0], x[1], x[2], x[3], x[4], v, w
 
 
 @kernel
@@ -62,14 +67,15 @@ def wmr_plant(params: WMRParameters | None = None, name: str = "plant") -> ct.No
     Returns
     -------
     control.NonlinearIOSystem
-        States and outputs ``x, y, theta, omega_r, omega_l``; inputs
+        States ``x, y, theta, omega_r, omega_l``; outputs those and the
+        body speeds ``v, omega`` (:data:`BODY_SPEEDS`); inputs
         ``tau_r, tau_l`` (control torques) and ``taud_r, taud_l``
         (disturbance torques, entering as τ − τd).
     """
     params = params or WMRParameters()
     kernels = BlockKernels(out=state_output_tuple, rhs=wmr_plant_rhs_tuple, feedthrough=False,
                            params=tuple(PLANT_PREFIX + n for n in PARAMETER_NAMES))
-    return compiled_block(kernels, inputs=PLANT_INPUTS, outputs=PLANT_STATES,
+    return compiled_block(kernels, inputs=PLANT_INPUTS, outputs=PLANT_STATES + BODY_SPEEDS,
                           states=PLANT_STATES, params=params.to_params(PLANT_PREFIX),
                           validate=_wmr_parameters, name=name)
 

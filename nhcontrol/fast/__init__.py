@@ -29,7 +29,6 @@ import numpy as np
 from ..blocks.compiled import kernel_vector
 from ..exceptions import KernelError, ParameterError, SimulationError
 from ..metrics import metrics
-from ..systems.wmr import PARAMETER_NAMES, wheel_to_body
 from ..response import closed_loop_response, describe_state
 from ..sampled import diverged_error, overflow_error, sample_grid, wall_spent_error
 from .bdf import STATUS, integrator
@@ -279,15 +278,15 @@ def run_metrics(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, boun
     """One run's :func:`nhcontrol.metrics.metrics`, without building a response (Monte Carlo).
 
     Integrates, evaluates the outputs at ``timepts`` (compiled, without the
-    GIL), appends the true ``v, omega`` and computes the metrics on them:
+    GIL) and computes the metrics on them (the plant outputs the true ``v, omega``):
     no ``TimeResponseData``, no labels dict per sample, no progress bar.
 
     Returns
     -------
     metrics : dict or None
         None if the run stopped early.
-    signals : array (outputs [+ 2], len(timepts))
-        In the order of ``fl.output_labels``, then (a WMR plant) ``v, omega``.
+    signals : array (outputs, len(timepts))
+        In the order of ``fl.output_labels``.
     status, t_stop, counts
         As :func:`integrate` returns them.
     """
@@ -296,12 +295,6 @@ def run_metrics(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, boun
                                                max_nfev=max_nfev, progress=False)
     sig = signals(fl, t, states)
     labels = list(fl.output_labels)
-    plant = next((v for v, names in zip(fl.param_values, fl.param_names)
-                  if names[:5] == tuple(f"plant_{k}" for k in PARAMETER_NAMES)), None)
-    if plant is not None and {"omega_r", "omega_l"} <= set(labels):  # the WMR: true v, omega
-        v, w = wheel_to_body(sig[labels.index("omega_r")], sig[labels.index("omega_l")],
-                             np.asarray(plant, float))
-        sig, labels = np.vstack([sig, v, w]), [*labels, "v", "omega"]
     if status:
         return None, sig, status, t_stop, counts
     resp = SimpleNamespace(time=t, output_labels=labels, outputs=sig)
