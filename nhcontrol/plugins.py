@@ -18,11 +18,12 @@ See ``docs/extending.md`` for a worked example (the super-twisting observer).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 from .exceptions import KernelError, RegistryError
-from .registry import (CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS, ControllerEntry,
-                       EstimatorEntry, ReferenceEntry, SystemEntry)
+from .registry import (CONTROLLERS, ESTIMATOR_NEEDS, ESTIMATORS, REFERENCES, SYSTEMS,
+                       ControllerEntry, EstimatorEntry, LinearForm, ReferenceEntry, SystemEntry,
+                       TradeoffForm)
 from .blocks.signals import ESTIMATE_SIGNALS
 from .simulate import blocks_of
 from .spec import resolve
@@ -99,7 +100,9 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
                        validate: Callable | None = None, measures: bool = True,
                        discrete: bool = False, uses_eps: bool = False,
                        follows_plant: Mapping[str, str] | None = None, help: str = "",
-                       replace: bool = False) -> EstimatorEntry:
+                       forms: Mapping[str, Callable] | None = None,
+                       linear: LinearForm | None = None, tradeoff: TradeoffForm | None = None,
+                       needs: Sequence[str] = (), replace: bool = False) -> EstimatorEntry:
     """Register an estimator.
 
     Parameters
@@ -113,18 +116,88 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     gains, validate, measures, discrete, uses_eps, follows_plant
         See :class:`~nhcontrol.registry.EstimatorEntry`.
     help : str
+    forms : mapping, optional
+        Its own discrete-time forms, ``{method: form(block, Ts, name)}``, the
+        recommended first (see :attr:`~nhcontrol.registry.EstimatorEntry.forms`).
+        A continuous block with compiled kernels (``sys.kernels.rhs``) also
+        gets ``rk4`` and ``euler`` after them
+        (:data:`~nhcontrol.blocks.estimators.discrete.GENERIC_FORMS`), unless
+        named here. Each form is built once at 1 ms when registered.
+    linear : LinearForm, optional
+        Its linear equivalent for :mod:`nhcontrol.analysis`.
+    tradeoff : TradeoffForm, optional
+        How :mod:`nhcontrol.analysis.tradeoff` sweeps it.
+    needs : sequence of str
+        What it needs of the system (:data:`~nhcontrol.registry.ESTIMATOR_NEEDS`).
     replace : bool
 
     Raises
     ------
     RegistryError, KernelError
+        Bad fields, a block that cannot be built, or a form that cannot.
     """
+    own = _estimator_fields(name, forms, linear, tradeoff, needs)
     entry = EstimatorEntry(name, build, gains, validate, measures, discrete, uses_eps,
-                           dict(follows_plant or {}), help)
+                           dict(follows_plant or {}), help, dict(own), linear, tradeoff,
+                           tuple(needs))
+    done = [entry]
 
     def probe():
-        _signals(build(resolve("circle", estimator=name)), ESTIMATE_SIGNALS, "estimator", name)
-    return _checked(ESTIMATORS, entry, replace, probe)
+        from dataclasses import replace as changed
+
+        from .blocks.estimators.discrete import GENERIC_FORMS, discretize
+        block = build(resolve("circle", estimator=name))
+        _signals(block, ESTIMATE_SIGNALS, "estimator", name)
+        kernels = getattr(block, "kernels", None)
+        if (not discrete and getattr(kernels, "rhs", None) is not None
+                and getattr(block, "isctime", lambda: False)()):
+            full = {**own, **{k: f for k, f in GENERIC_FORMS.items() if k not in own}}
+            if list(full) != list(own):
+                done[0] = ESTIMATORS.register(changed(entry, forms=full), replace=True)
+        for method in done[0].forms:
+            try:
+                sys = discretize(block, 1e-3, method, forms=done[0].forms, label=repr(name))
+            except (KernelError, RegistryError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - whatever the user's form raised
+                raise RegistryError(f"estimator {name!r} refused: its {method!r} form failed at "
+                                    f"Ts = 1 ms: {type(exc).__name__}: {exc}") from exc
+            if not (sys.isdtime(strict=True) and sys.dt == 1e-3):
+                raise RegistryError(f"estimator {name!r} refused: its {method!r} form is not a "
+                                    f"discrete-time block with dt = Ts")
+            _signals(sys, ESTIMATE_SIGNALS, "estimator", name)
+    _checked(ESTIMATORS, entry, replace, probe)
+    return done[0]
+
+
+def _estimator_fields(name, forms, linear, tradeoff, needs) -> dict:
+    """Check the form fields of :func:`register_estimator`; its own forms as a dict."""
+    if forms is None:
+        forms = {}
+    if not isinstance(forms, Mapping):
+        raise RegistryError(f"estimator {name!r}: forms must be a mapping {{method: form}}, "
+                            f"got {type(forms).__name__}")
+    for method, form in forms.items():
+        if not (isinstance(method, str) and method.isidentifier() and method != "auto"):
+            raise RegistryError(f"estimator {name!r}: form name {method!r} must be a Python "
+                                f"identifier other than 'auto'")
+        if not callable(form):
+            raise RegistryError(f"estimator {name!r}: form {method!r} must be callable "
+                                f"form(block, Ts, name), got {type(form).__name__}")
+    if linear is not None and not isinstance(linear, LinearForm):
+        raise RegistryError(f"estimator {name!r}: linear must be a LinearForm, got "
+                            f"{type(linear).__name__}")
+    if tradeoff is not None and not isinstance(tradeoff, TradeoffForm):
+        raise RegistryError(f"estimator {name!r}: tradeoff must be a TradeoffForm, got "
+                            f"{type(tradeoff).__name__}")
+    if isinstance(needs, str):
+        raise RegistryError(f"estimator {name!r}: needs must be a sequence of names, got the "
+                            f"string {needs!r}")
+    unknown = [n for n in needs if n not in ESTIMATOR_NEEDS]
+    if unknown:
+        raise RegistryError(f"estimator {name!r}: unknown need(s) {unknown}; known: "
+                            f"{', '.join(ESTIMATOR_NEEDS)}")
+    return dict(forms)
 
 
 def register_reference(name: str, path, *, scenario: Any = None, help: str = "",

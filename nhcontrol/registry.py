@@ -46,7 +46,8 @@ from typing import Any, Callable, Generic, Iterator, Mapping, TypeVar
 
 from .exceptions import PluginWarning, RegistryError
 
-__all__ = ["Registry", "PluginFailure", "ControllerEntry", "EstimatorEntry", "ReferenceEntry",
+__all__ = ["Registry", "PluginFailure", "ControllerEntry", "EstimatorEntry", "LinearForm",
+           "TradeoffForm", "ESTIMATOR_NEEDS", "ReferenceEntry",
            "SystemEntry", "ActuatorEntry", "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS",
            "ACTUATORS", "REGISTRIES"]
 
@@ -84,6 +85,67 @@ class ControllerEntry:
 
 
 @dataclass(frozen=True)
+class LinearForm:
+    """What the linear analysis (:mod:`nhcontrol.analysis`) knows of an observer.
+
+    Its linearization at e = 0 as a high-gain observer: per output channel
+    the error chain of a polynomial over εi, and −Lη.
+
+    Attributes
+    ----------
+    equivalent : callable
+        ``equivalent(gains) -> dict``: the gains of the high-gain observer
+        this observer equals near e = 0, in that observer's names:
+        ``h11, h12, h21, h22`` (a pair per channel) or ``a11 … a23`` (a
+        cubic), then ``eps1, eps2, L_eta``. Its analytic error poles are −Lη
+        and the roots of each channel's polynomial divided by εi.
+    exact : bool
+        The injection is linear, so the observer *is* that high-gain
+        observer (central differences linearize it exactly; the HGO's pole
+        checks and ε sweeps apply, with ``equivalent`` the identity). False:
+        near e = 0 only (the analysis linearizes with Richardson's
+        extrapolation and reports the rule).
+    rule : str
+        The equivalence in words, for the report (``exact``: unused).
+    """
+
+    equivalent: Callable[[Mapping[str, float]], dict]
+    exact: bool = False
+    rule: str = ""
+
+
+@dataclass(frozen=True)
+class TradeoffForm:
+    """How the ε–noise trade-off (:mod:`nhcontrol.analysis.tradeoff`) sets and reads an observer.
+
+    Attributes
+    ----------
+    settings : callable
+        ``settings(eps) -> dict``: the :func:`nhcontrol.simulate` keywords
+        that give the observer the trade-off's ε (``{"eps": eps}``, or a
+        ``params`` override of the parameter ε stands for).
+    gains : callable
+        ``gains(gains, eps) -> dict``: its gains at that ε.
+    chains : callable
+        ``chains(gains) -> [(c1, c2, …), (c1, c2, …)]``: per output channel
+        the coefficients of its linear error chain near e = 0, the injection
+        gains being cj / ε^j.
+    bias : callable
+        ``bias(gains, eps, d, frequency) -> float``: the steady amplitude of
+        its velocity error [m/s] under an unknown input of amplitude ``d``
+        [m/s²] and ``frequency`` [rad/s] in ξ̇2,2 (``inf``: it does not hold).
+    label : str
+        Its name in the trade-off charts.
+    """
+
+    settings: Callable[[float], dict]
+    gains: Callable[[Mapping[str, float], float], dict]
+    chains: Callable[[Mapping[str, float]], Any]
+    bias: Callable[[Mapping[str, float], float, float, float], float]
+    label: str = ""
+
+
+@dataclass(frozen=True)
 class EstimatorEntry:
     """A registered estimator.
 
@@ -109,16 +171,23 @@ class EstimatorEntry:
     follows_plant : mapping
         Block params that take the true plant's values (state feedback
         converts wheel speeds with the true r, L): ``{param: plant name}``.
-    discrete_form : callable or None
-        ``discrete_form(spec, Ts, method) -> NonlinearIOSystem``: the
-        estimator as a discrete-time block at sample time ``Ts``, stepped by
-        ``method`` ("auto": its recommended one; see
-        :mod:`nhcontrol.blocks.estimators.discrete`), with the extra input
-        ``meas_fresh``. None: the forms of
-        :mod:`nhcontrol.blocks.estimators.discrete` where it knows the
-        estimator (the HGO, the extended HGO, the super-twisting observer,
-        by name: that module imports theirs, so they cannot name it back),
-        else none (a sampled loop steps the continuous block by RK4).
+    forms : mapping
+        Its discrete-time forms, ``{method: form}``, the recommended one
+        first; ``form(block, Ts, name) -> NonlinearIOSystem`` makes the
+        discrete-time block at sample time ``Ts`` from the continuous block,
+        with the extra last input ``meas_fresh``
+        (:mod:`nhcontrol.blocks.estimators.discrete`, which has the generic
+        ``euler`` and ``rk4`` forms of any block with continuous kernels).
+        Empty: none (a sampled loop steps the continuous block by RK4).
+    linear : LinearForm or None
+        Its linear equivalent for :mod:`nhcontrol.analysis` (None: the
+        analysis reports its computed poles alone).
+    tradeoff : TradeoffForm or None
+        How :mod:`nhcontrol.analysis.tradeoff` sweeps it (None: it does not).
+    needs : tuple of str
+        What it needs of the system and the loop, checked when a loop is
+        resolved: ``"wheels"`` (wheel encoders: a system with wheels; the
+        loop gets encoders).
     """
 
     name: str
@@ -130,7 +199,14 @@ class EstimatorEntry:
     uses_eps: bool = False
     follows_plant: Mapping[str, str] = field(default_factory=dict)
     help: str = ""
-    discrete_form: Callable[[Any, float, str], Any] | None = None
+    forms: Mapping[str, Callable[[Any, float, str], Any]] = field(default_factory=dict)
+    linear: LinearForm | None = None
+    tradeoff: TradeoffForm | None = None
+    needs: tuple[str, ...] = ()
+
+
+#: What an estimator may need (:attr:`EstimatorEntry.needs`), and what that means.
+ESTIMATOR_NEEDS = {"wheels": "wheel encoders (a system with wheels)"}
 
 
 @dataclass(frozen=True)

@@ -241,14 +241,15 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         (1 ms unless ``sample_time``) with
         :func:`~nhcontrol.blocks.sensors.pose_sensor`.
     encoder_counts : int, optional
-        Wheel encoders with this many counts per revolution; the
-        ``"odometry"`` estimator reads them (default then
-        :data:`DEFAULT_ENCODER_COUNTS`).
+        Wheel encoders with this many counts per revolution; an estimator
+        that needs them (its entry's ``needs`` has ``"wheels"``, e.g.
+        ``"odometry"``) reads them (default then :data:`DEFAULT_ENCODER_COUNTS`).
     discretization : str, optional
         The observer's discrete-time form in a sampled loop: ``"auto"`` (the
-        recommended: ``"zoh"`` for the HGOs, ``"implicit"`` for the STA),
-        ``"zoh"``, ``"implicit"``, ``"rk4"`` or ``"euler"``
-        (:mod:`nhcontrol.blocks.estimators.discrete`). Default: the
+        recommended, the first of its entry's ``forms``: ``"zoh"`` for the
+        HGOs, ``"implicit"`` for the STA) or one of its forms (``"zoh"``,
+        ``"implicit"``, ``"rk4"``, ``"euler"``;
+        :mod:`nhcontrol.blocks.estimators.discrete`). Default: the
         continuous block stepped by RK4, which ``"rk4"`` equals.
 
     Returns
@@ -381,33 +382,22 @@ def _sensing(est, pose_rate, pose_latency, pose_dropout, encoder_counts, discret
     if pose_dropout is not None:
         out["pose_dropout"] = _number("pose_dropout", pose_dropout, lambda v: 0 <= v < 1,
                                       "a probability in [0, 1)")
-    if encoder_counts is None and est.name == "odometry":
+    if encoder_counts is None and "wheels" in est.needs:
         encoder_counts = DEFAULT_ENCODER_COUNTS
     if encoder_counts is not None:
         out["encoder_counts"] = whole("encoder_counts", encoder_counts, 1, 2**31 - 1,
                                       "a whole number of counts per revolution >= 1")
     if discretization is not None:
-        methods = _discrete_methods(est)
+        methods = tuple(est.forms)
         if not methods:
+            with_forms = [n for n, e in ESTIMATORS.items() if e.forms]
             raise ValueError(f"the {est.name!r} estimator has no discrete-time forms "
-                             f"(discretization applies to {', '.join(_with_discrete_forms())})")
+                             f"(discretization applies to {', '.join(with_forms)})")
         if discretization not in ("auto", *methods):
             raise ValueError(f"discretization {discretization!r} does not apply to the "
                              f"{est.name!r} estimator; it has: auto, {', '.join(methods)}")
         out["discretization"] = methods[0] if discretization == "auto" else discretization
     return out
-
-
-def _discrete_methods(est) -> tuple:
-    """The methods of the estimator's discrete forms (a user's hook: "auto" alone)."""
-    from .blocks.estimators.discrete import METHODS, form_of  # blocks import this module
-    if form_of(est) is None:
-        return ()
-    return ("auto",) if est.discrete_form is not None else METHODS[est.name]
-
-
-def _with_discrete_forms():
-    return [n for n, e in ESTIMATORS.items() if _discrete_methods(e)]
 
 
 def _whole_samples(name, value, sample_time) -> int:

@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 from nhcontrol.analysis.digital import block_step
 from nhcontrol.blocks.compiled import kernel_vector
 from nhcontrol.blocks.estimators import discrete, ehgo, hgo, sta
-from nhcontrol.blocks.estimators.discrete import METHODS, discretize
+from nhcontrol.blocks.estimators.discrete import discretize
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.exceptions import ParameterError
 from nhcontrol.registry import ESTIMATORS
@@ -26,6 +26,8 @@ from nhcontrol.systems.wmr import WMRParameters, nf_derivative
 
 XHAT0 = (0.02, -0.01, 0.45)  # near the first measured pose: a transient, no huge peaking
 FACTORIES = {"hgo": hgo.hgo_estimator, "ehgo": ehgo.ehgo_estimator, "sta": sta.sta_estimator}
+#: Each observer's forms, the recommended first: its registry entry's.
+METHODS = {kind: tuple(ESTIMATORS[kind].forms) for kind in FACTORIES}
 CASES = [(kind, m) for kind in METHODS for m in METHODS[kind]]
 
 
@@ -263,7 +265,7 @@ def test_implicit_sta_equation_is_solved_to_rounding(target, a, b):
     """e + a φ1(e) + b φ2(e) = target: the residual is at rounding and the root has the
     target's sign and a smaller size (the left side is odd and increasing)."""
     delta = 1e-4
-    e = discrete.sta_implicit_error(target, a, b, delta)
+    e = sta.sta_implicit_error(target, a, b, delta)
     r, s = sta.sta_smooth(e, delta)
     assert abs(e + a * r + b * s - target) < 1e-14 * (abs(target) + a * math.sqrt(delta) + b)
     assert 0 < e / target <= 1
@@ -343,22 +345,26 @@ def test_params_override_recomputes_the_exact_maps_and_is_checked():
 
 
 def test_block_signals_and_bad_settings():
-    blk = discrete.hgo_discrete(1e-3)
+    blk = hgo.hgo_discrete(1e-3)
     assert blk.dt == 1e-3 and blk.discretization == "zoh"
     assert blk.input_labels == list(discrete.DISCRETE_INPUTS)
     assert blk.input_labels[-1] == "meas_fresh"
     assert blk.output_labels == ["x_hat", "y_hat", "theta_hat", "v_hat", "omega_hat"]
-    assert discrete.sta_discrete(1e-3).discretization == "implicit"
-    assert discrete.ehgo_discrete(1e-3, "auto").discretization == "zoh"
-    with pytest.raises(ValueError, match="unknown discretization 'implicit' for the hgo"):
-        discrete.hgo_discrete(1e-3, "implicit")
+    assert sta.sta_discrete(1e-3).discretization == "implicit"
+    assert ehgo.ehgo_discrete(1e-3, "auto").discretization == "zoh"
+    with pytest.raises(ValueError, match="unknown discretization 'implicit' for the hgo "
+                                         "estimator; choose one of zoh, rk4, euler"):
+        hgo.hgo_discrete(1e-3, "implicit")
+    with pytest.raises(ValueError, match="unknown discretization 'zoh' for the sta"):
+        discretize(continuous("sta"), 1e-3, "zoh")  # the registered owner found by its kernel
     with pytest.raises(ValueError, match="Ts must be > 0, got -0.001"):
-        discrete.sta_discrete(-1e-3)
+        sta.sta_discrete(-1e-3)
     with pytest.raises(ValueError, match="Ts must be a finite number, got nan"):
-        discrete.sta_discrete(float("nan"))
+        sta.sta_discrete(float("nan"))
     with pytest.raises(ValueError, match="is discrete already"):
         discretize(sampled(continuous("hgo"), 1e-3), 1e-3)
-    with pytest.raises(ValueError, match="'plant' is not the HGO.*no discrete form"):
+    with pytest.raises(ValueError, match="'plant' is the block of no registered estimator with "
+                                         "discrete forms.*pass forms="):
         discretize(wmr_plant(), 1e-3)
 
 
@@ -370,6 +376,8 @@ def test_registry_hook_builds_the_loops_discrete_estimator():
     assert blk.params["ehgo_eps1"] == 0.0025
     assert discrete.form_of(ESTIMATORS["state"]) is None
     assert all(discrete.form_of(ESTIMATORS[k]) is discrete.discrete_form for k in METHODS)
+    assert METHODS == {"hgo": ("zoh", "rk4", "euler"), "ehgo": ("zoh", "rk4", "euler"),
+                       "sta": ("implicit", "rk4", "euler")}
 
 
 # ------------------------------------------------------------ closed loop

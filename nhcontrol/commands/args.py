@@ -15,7 +15,7 @@ from ..registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 from ..robots import ROBOTS
 
 __all__ = ["pose_deg", "finite_float", "positive_float", "positive_int", "torque_bound", "name_value",
-           "name_setting", "loop_extras",
+           "name_setting", "loop_extras", "discretizations",
            "float_list", "out_dir", "add_loop_options", "add_out_option", "given_options",
            "SIGNED_OPTIONS"]
 
@@ -144,6 +144,11 @@ def nonnegative_float(text: str) -> float:
     return v
 
 
+def discretizations() -> list[str]:
+    """``--discretization`` choices: ``auto`` and every form of the registered estimators."""
+    return ["auto", *dict.fromkeys(m for e in ESTIMATORS.values() for m in e.forms)]
+
+
 def add_digital_options(p: argparse.ArgumentParser) -> None:
     """The digital controller (sample time, computation delay, observer form) and the sensors."""
     p.add_argument("--sample-time", type=positive_float, default=None, metavar="S",
@@ -153,11 +158,12 @@ def add_digital_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay", type=nonnegative_float, default=None, metavar="S",
                    help="computation delay of the sampled controller [s]: its torques reach "
                         "the wheels S later; whole samples of --sample-time (default 0)")
-    p.add_argument("--discretization", default=None,
-                   choices=["auto", "zoh", "implicit", "rk4", "euler"],
-                   help="the observer's discrete-time form in the sampled loop: auto (zoh for "
-                        "the HGOs, implicit for the STA), or a method (default: the continuous "
-                        "observer stepped by RK4)")
+    p.add_argument("--discretization", default=None, choices=discretizations(),
+                   help="the observer's discrete-time form in the sampled loop: auto (its "
+                        "recommended one), or a method it has; "
+                        + "; ".join(f"{n}: {', '.join(e.forms)}"
+                                    for n, e in ESTIMATORS.items() if e.forms)
+                        + " (default: the continuous observer stepped by RK4)")
     p.add_argument("--pose-rate", type=positive_float, default=None, metavar="HZ",
                    help="the pose sensor's own rate [Hz], a whole number of samples per "
                         "measurement (default: every sample)")

@@ -14,14 +14,14 @@ from typing import Sequence
 import numpy as np
 
 from ...kernel import kernel
-from ...systems.wmr import WMRParameters, pose_coordinates, pose_from_normal
+from ...systems.wmr import WMRParameters, nf_derivative, pose_coordinates, pose_from_normal
 from ..compiled import BlockKernels, compiled_block
 from ..signals import ESTIMATE_SIGNALS, MEAS_SIGNALS
 
 __all__ = ["ESTIMATE_SIGNALS", "MEAS_SIGNALS", "ESTIMATOR_INPUTS", "XHAT0_TRACKING",
            "XHAT0_POSTURE", "output_errors", "estimate_output", "validate_observer_gains",
            "pose_guess", "finite", "observer_block", "observer_output", "observer_output_tuple",
-           "measured_errors", "estimate_values"]
+           "measured_errors", "estimate_values", "held_terms"]
 
 ESTIMATOR_INPUTS = MEAS_SIGNALS + ("tau_r", "tau_l")
 #: The paper's initial pose guesses (x̂, ŷ, θ̂) [m, m, rad].
@@ -34,6 +34,15 @@ def measured_errors(zh, meas):
     """Core of :func:`output_errors`: ``(ζ − η̂, y1 − ξ̂1,1, y2 − ξ̂2,1)``."""
     eta, xi21 = pose_coordinates(meas[0], meas[1], meas[2])
     return eta - zh[0], meas[2] - zh[1], xi21 - zh[3]
+
+
+@kernel
+def held_terms(x, u, p0):
+    """What an exact discrete step holds over a sample: the measurements ζ, y2 and the
+    nominal model's q = ξ̂1,2 ξ̂2,1, f1, f2 (:func:`~nhcontrol.systems.wmr.nf_derivative`)."""
+    m = nf_derivative(x, u[3], u[4], p0)
+    zeta, y2 = pose_coordinates(u[0], u[1], u[2])
+    return zeta, y2, m[0], m[2], m[4]
 
 
 @kernel

@@ -1,280 +1,205 @@
-"""Discrete-time forms of the high-gain, extended high-gain and super-twisting observers.
+"""Discrete-time forms of the estimators: the generic steppers and the machinery.
 
 A digital controller runs its observer once a sample: x̂[k+1] = Φ(x̂[k], u[k])
 with the pose sample and the torques u[k] held over [t_k, t_k + Ts). How Φ
 is made from the continuous observer decides the largest usable Ts, because
 the observers' error poles are fast: the paper's HGO at ε = 0.0025 has
-|λ| ≈ 1330 rad/s, so |λ| Ts ≈ 1.3 at Ts = 1 ms. Each method below discretizes
-the continuous block's own model (its kernels, or its nominal model
-:func:`~nhcontrol.systems.wmr.nf_derivative` and gains), written once:
+|λ| ≈ 1330 rad/s, so |λ| Ts ≈ 1.3 at Ts = 1 ms.
 
-``"euler"``
-    Forward Euler, x̂⁺ = x̂ + Ts f(x̂, u): stable only while |1 + Ts λ| < 1 for
-    every error pole λ.
-``"rk4"``
+Each estimator owns its forms: its registry entry's
+:attr:`~nhcontrol.registry.EstimatorEntry.forms`, ``{method: form}`` with
+the recommended one first, ``form(block, Ts, name)`` making the discrete
+block from the continuous one (the HGO's and the extended HGO's ``"zoh"``
+live in their modules, the super-twisting observer's ``"implicit"`` in
+its). This module has what is generic:
+
+``"euler"`` (:func:`explicit_form`)
+    Forward Euler of the block's continuous kernel f, x̂⁺ = x̂ + Ts f(x̂, u):
+    stable only while |1 + Ts λ| < 1 for every error pole λ.
+``"rk4"`` (:func:`explicit_form`)
     One RK4 step with the inputs held: what :func:`nhcontrol.sampled.sampled`
     does to a continuous block (equal to it to rounding); stable while
     |1 + z + z²/2 + z³/6 + z⁴/24| < 1, z = Ts λ.
-``"zoh"`` (HGO, extended HGO; recommended)
-    Exact (zero-order-hold) discretization of the observer's linear part,
-    the output injection and the integrator chain of each channel, with the
-    nominal model's nonlinear terms (ξ̇i,2's ᾱ + Γ̄0 + β̄0 τ and η̇'s ξ1,2 ξ2,1)
-    held over the sample: an exponential Euler step. The error poles map to
-    e^{λ Ts}, inside the unit circle at every Ts.
-``"implicit"`` (super-twisting; recommended)
-    The injection taken at the end of the sample (backward Euler in the new
-    error, as in the implicit discretizations of the super-twisting algorithm
-    of Brogliato, Polyakov and Efimov, IEEE TAC 65(8), 2020), the model term
-    explicit: per channel e⁺ + Ts k1 φ1(e⁺) + Ts² k2 φ2(e⁺) = e_pred, whose
-    left side is odd and increasing, so e⁺ is unique (safeguarded Newton).
-    Linearized it is backward Euler, z = 1/(1 − Ts λ): stable at every Ts.
 
-Every block has the continuous observer's inputs plus ``meas_fresh`` (1
-when a new pose measurement arrived this sample, else 0): at 0 the step is
-the nominal model alone (the injection gains set to zero), so the observer
-predicts through a dropout. See ``docs/estimators.md``, "Discrete-time forms".
+Both are built from any block with continuous kernels
+(:mod:`nhcontrol.blocks.compiled`), so an estimator registered with
+:func:`nhcontrol.register_estimator` gets them without writing them
+(:data:`GENERIC_FORMS`). Then the zero-order-hold maps (:func:`zoh_map`,
+:func:`zoh_chain`) that exact forms use, :func:`discrete_block` (a form's
+block from its update kernel and what that kernel reads after the
+continuous block's params) and :func:`discretize`, which picks the form.
+
+Every block has the continuous block's inputs plus ``meas_fresh`` (1 when
+a new pose measurement arrived this sample, else 0): at 0 the step uses
+the *predicting* params (``predict(q)``, the observer's injection gains set
+to zero), so the observer predicts through a dropout. See
+``docs/estimators.md``, "Discrete-time forms".
 """
 
 from __future__ import annotations
 
-import math
+import itertools
+from typing import Callable, Mapping
 
 import control as ct
 import numpy as np
+from numba import njit
 from scipy.linalg import expm
 
-from ...kernel import kernel
-from ...systems.wmr import nf_derivative, pose_coordinates
+from ...registry import ESTIMATORS
 from ..compiled import BlockKernels, compiled_block
-from ..signals import ESTIMATE_SIGNALS
-from .common import ESTIMATOR_INPUTS, finite, observer_output_tuple
-from .ehgo import ehgo_block_rhs_tuple, ehgo_estimator
-from .hgo import hgo_block_rhs_tuple, hgo_estimator
-from .sta import sta_block_rhs, sta_block_rhs_tuple, sta_estimator, sta_smooth
+from .common import ESTIMATOR_INPUTS, finite
 
-__all__ = ["DISCRETE_INPUTS", "METHODS", "discretize", "discrete_form", "form_of", "hgo_discrete",
-           "ehgo_discrete", "sta_discrete", "sta_implicit_error", "zoh_chain"]
+__all__ = ["DISCRETE_INPUTS", "GENERIC_FORMS", "discretize", "discrete_form", "form_of",
+           "forms_of", "discrete_block", "explicit_form", "explicit_update", "zeroing",
+           "zoh_chain", "zoh_map"]
 
 DISCRETE_INPUTS = ESTIMATOR_INPUTS + ("meas_fresh",)
-#: The methods of each observer, the recommended one first.
-METHODS = {"hgo": ("zoh", "rk4", "euler"), "ehgo": ("zoh", "rk4", "euler"),
-           "sta": ("implicit", "rk4", "euler")}
-#: A continuous block's kind, by its state kernel.
-_KINDS = {hgo_block_rhs_tuple: "hgo", ehgo_block_rhs_tuple: "ehgo", sta_block_rhs: "sta"}
-#: Gains kept in the predicting copy (the others, the injection's, are zeroed).
-_KEPT_IN_PREDICTION = ("eps1", "eps2", "delta")
-
-# Kernel vector of a block whose continuous form has N params (gains, then the
-# nominal model): p[:N] those params, p[N:2N] the same with the injection gains
-# zeroed (the prediction), p[2N] = Ts, then the method's coefficients ("zoh":
-# per set, correcting then predicting, the η map (φ, γζ, γq) and each channel's
-# Φ then Γ, row-major), and last (1 for rk4, else 0) and the kind's code.
-_N = {"hgo": 12, "ehgo": 14, "sta": 11}
 
 
-# ----------------------------------------------------------------- kernels
+# ----------------------------------------------------- the generic steppers
 
-@kernel
-def _active(p, u, n):
-    """The correcting params when this sample brought a measurement, else the predicting ones."""
-    return p[:n] if u[5] > 0.5 else p[n:2 * n]
-
-
-@kernel
-def _add7(x, a, k):
-    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3], x[4] + a * k[4],
-            x[5] + a * k[5], x[6] + a * k[6])
+#: Update kernels made so far, by (state kernel, states, params, inputs, method).
+_STEPPERS: dict = {}
+_SERIAL = itertools.count()
 
 
-@kernel
-def _rk4_sum7(k1, k2, k3, k4):
-    return (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0], k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1],
-            k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2], k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3],
-            k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4], k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5],
-            k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+def _tuple(items) -> str:
+    items = list(items)
+    return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
 
 
-@kernel
-def _state7(x):
-    """The state as a 7-tuple (a 5-state observer's padded with two zeros)."""
-    if len(x) == 7:
-        return x[0], x[1], x[2], x[3], x[4], x[5], x[6]
-    return x[0], x[1], x[2], x[3], x[4], 0.0, 0.0
+def _stepper_source(nstates: int, nparams: int, ninputs: int, method: str) -> str:
+    """The text of ``update(t, x, u, p)``: one Euler or RK4 step of ``F(t, x, u, q)``.
 
-
-@kernel
-def _first5(x):
-    return x[0], x[1], x[2], x[3], x[4]
-
-
-@kernel
-def _derivative(kind, t, x, u, q):
-    """The continuous block's state kernel as a 7-tuple: 0 HGO, 1 super-twisting, 2 extended HGO.
-
-    (A constant selects the kernel: numba functions passed as arguments
-    would make the callers uncachable.)"""
-    if kind == 2:
-        return ehgo_block_rhs_tuple(t, x, u, q)
-    if kind == 1:
-        d = sta_block_rhs_tuple(t, x, u, q)
+    ``q`` is ``p[:n]`` when ``u[ninputs]`` (``meas_fresh``) is set, else
+    ``p[n:2n]`` (the predicting copy), and ``p[2n]`` is Ts: the layout of
+    :func:`explicit_form`. The arithmetic is written out per state (no
+    array allocated).
+    """
+    n, rng = nparams, range(nstates)
+    lines = ["def update(t, x, u, p):",
+             f"    q = p[:{n}] if u[{ninputs}] > 0.5 else p[{n}:{2 * n}]",
+             f"    h = p[{2 * n}]"]
+    if method == "euler":
+        lines += ["    d = F(t, x, u, q)",
+                  "    return " + _tuple(f"x[{i}] + h * d[{i}]" for i in rng)]
     else:
-        d = hgo_block_rhs_tuple(t, x, u, q)
-    return d + (0.0, 0.0)
+        lines += ["    a = 0.5 * h",
+                  "    k1 = F(t, x, u, q)",
+                  "    k2 = F(t + a, " + _tuple(f"x[{i}] + a * k1[{i}]" for i in rng) + ", u, q)",
+                  "    k3 = F(t + a, " + _tuple(f"x[{i}] + a * k2[{i}]" for i in rng) + ", u, q)",
+                  "    k4 = F(t + h, " + _tuple(f"x[{i}] + h * k3[{i}]" for i in rng) + ", u, q)",
+                  "    b = h / 6.0",
+                  "    return " + _tuple(f"x[{i}] + b * (k1[{i}] + 2.0 * k2[{i}] + 2.0 * k3[{i}]"
+                                         f" + k4[{i}])" for i in rng)]
+    return "\n".join(lines) + "\n"
 
 
-@kernel
-def _euler(kind, t, x, u, p, n):
-    """x + Ts f(t, x, u): forward Euler of the continuous block's kernel f."""
-    return _add7(_state7(x), p[2 * n], _derivative(kind, t, x, u, _active(p, u, n)))
+def explicit_update(rhs: Callable, nstates: int, nparams: int, ninputs: int, method: str, *,
+                    call: Callable | None = None, module: str | None = None,
+                    name: str | None = None) -> Callable:
+    """The update kernel of the ``method`` (``"euler"`` or ``"rk4"``) form of a state kernel.
 
+    Made once per ``(rhs, nstates, nparams, ninputs, method)`` and kept: a
+    form built later for a block with that kernel reuses it.
 
-@kernel
-def _rk4(kind, t, x, u, p, n):
-    """One RK4 step of the continuous kernel with u held, as :func:`nhcontrol.sampled.sampled`."""
-    q, h, x = _active(p, u, n), p[2 * n], _state7(x)
-    k1 = _derivative(kind, t, x, u, q)
-    k2 = _derivative(kind, t + 0.5 * h, _add7(x, 0.5 * h, k1), u, q)
-    k3 = _derivative(kind, t + 0.5 * h, _add7(x, 0.5 * h, k2), u, q)
-    k4 = _derivative(kind, t + h, _add7(x, h, k3), u, q)
-    return _add7(x, h / 6.0, _rk4_sum7(k1, k2, k3, k4))
-
-
-@kernel
-def explicit_update5(t, x, u, p):
-    """Block kernel of the "euler" and "rk4" HGO and STA (``p[-2]``: 1 rk4; ``p[-1]``: the kind)."""
-    kind = int(p[-1])
-    n = 12 if kind == 0 else 11
-    return _first5(_rk4(kind, t, x, u, p, n) if p[-2] > 0.5 else _euler(kind, t, x, u, p, n))
-
-
-@kernel
-def explicit_update7(t, x, u, p):
-    """Block kernel of the "euler" and "rk4" extended HGO (``p[-2]``: 1 rk4)."""
-    return _rk4(2, t, x, u, p, 14) if p[-2] > 0.5 else _euler(2, t, x, u, p, 14)
-
-
-@kernel
-def _chain2(c, o, x1, x2, y, f):
-    """Φ (x1, x2) + Γ (y, f): one HGO channel, Φ then Γ row-major at ``c[o:o + 8]``."""
-    return (c[o] * x1 + c[o + 1] * x2 + c[o + 4] * y + c[o + 5] * f,
-            c[o + 2] * x1 + c[o + 3] * x2 + c[o + 6] * y + c[o + 7] * f)
-
-
-@kernel
-def _chain3(c, o, x1, x2, x3, y, f):
-    """Φ (x1, x2, x3) + Γ (y, f): one extended-HGO channel, at ``c[o:o + 15]``."""
-    return (c[o] * x1 + c[o + 1] * x2 + c[o + 2] * x3 + c[o + 9] * y + c[o + 10] * f,
-            c[o + 3] * x1 + c[o + 4] * x2 + c[o + 5] * x3 + c[o + 11] * y + c[o + 12] * f,
-            c[o + 6] * x1 + c[o + 7] * x2 + c[o + 8] * x3 + c[o + 13] * y + c[o + 14] * f)
-
-
-@kernel
-def _held_terms(x, u, p0):
-    """What the exact step holds: the measurements ζ, y2 and the model's q, f1, f2."""
-    m = nf_derivative(x, u[3], u[4], p0)
-    zeta, y2 = pose_coordinates(u[0], u[1], u[2])
-    return zeta, y2, m[0], m[2], m[4]
-
-
-@kernel
-def hgo_zoh_update(t, x, u, p):
-    """Block kernel of the "zoh" HGO: the exact channel maps of the kernel vector."""
-    zeta, y2, q, f1, f2 = _held_terms(x, u, p[7:12])
-    o = 25 if u[5] > 0.5 else 44
-    a1, b1 = _chain2(p, o + 3, x[1], x[2], u[2], f1)
-    a2, b2 = _chain2(p, o + 11, x[3], x[4], y2, f2)
-    return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2
-
-
-@kernel
-def ehgo_zoh_update(t, x, u, p):
-    """Block kernel of the "zoh" extended HGO (σ̂i the third state of channel i)."""
-    zeta, y2, q, f1, f2 = _held_terms(x, u, p[9:14])
-    o = 29 if u[5] > 0.5 else 62
-    a1, b1, c1 = _chain3(p, o + 3, x[1], x[2], x[5], u[2], f1)
-    a2, b2, c2 = _chain3(p, o + 18, x[3], x[4], x[6], y2, f2)
-    return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2, c1, c2
-
-
-@kernel
-def sta_implicit_error(target, a, b, delta):
-    """The e with e + a φ1(e) + b φ2(e) = target (a, b ≥ 0; φ of :func:`sta_smooth`).
-
-    The left side is odd and strictly increasing, so the root is unique and
-    lies between 0 and ``target``: Newton's method from the root of the
-    linearization at 0, kept inside that bracket by bisection. φ1' = φ2 / (2 φ1)
-    (φ1² is the integral of φ2), 1/√(2δ) at 0; φ2' = (1 − φ2²)/δ.
+    Parameters
+    ----------
+    rhs : numba function
+        The continuous block's state kernel ``rhs(t, x, u, q)`` (the key).
+    nstates, nparams, ninputs : int
+        Its block's states, kernel-vector length and inputs (``meas_fresh``
+        is input ``ninputs`` of the discrete block).
+    method : {"euler", "rk4"}
+    call : numba function, optional
+        The kernel the step calls, if not ``rhs`` (its tuple-returning twin,
+        which allocates nothing).
+    module, name : str, optional
+        Make the kernel importable as ``module.name`` (the module assigns it
+        to that name): the fast path then caches the loops that call it and
+        ships them to other processes. Default: a kernel made at run time,
+        compiled in memory.
     """
-    if target == 0.0 or (a == 0.0 and b == 0.0):
-        return target
-    lo, hi = min(0.0, target), max(0.0, target)
-    e = target / (1.0 + a / math.sqrt(2.0 * delta) + b / delta)
-    for _ in range(200):
-        r, s = sta_smooth(e, delta)
-        g = e + a * r + b * s - target
-        if g == 0.0:
-            return e
-        if g > 0.0:
-            hi = e
-        else:
-            lo = e
-        d1 = 1.0 / math.sqrt(2.0 * delta) if r == 0.0 else s / (2.0 * r)
-        nxt = e - g / (1.0 + a * d1 + b * (1.0 - s * s) / delta)
-        if not lo < nxt < hi:
-            nxt = 0.5 * (lo + hi)
-        if abs(nxt - e) <= 1e-15 * abs(nxt) or hi - lo <= 1e-15 * abs(nxt):
-            return nxt
-        e = nxt
-    return e
+    if method not in ("euler", "rk4"):
+        raise ValueError(f"explicit steppers are 'euler' and 'rk4', got {method!r}")
+    key = (rhs, int(nstates), int(nparams), int(ninputs), method)
+    if key not in _STEPPERS:
+        space = {"F": call or rhs}
+        label = name or f"{method}_update_{next(_SERIAL)}"
+        code = compile(_stepper_source(nstates, nparams, ninputs, method),
+                       f"<nhcontrol {method} step of {getattr(rhs, '__name__', rhs)}>", "exec")
+        exec(code, space)  # noqa: S102 - our own generated text
+        fn = space["update"]
+        fn.__name__ = label
+        fn.__qualname__ = label if module else f"explicit_update.<locals>.{label}"
+        fn.__module__ = module or __name__
+        _STEPPERS[key] = njit(error_model="numpy")(fn)
+    return _STEPPERS[key]
 
 
-@kernel
-def _sta_implicit_channel(x1, x2, y, f, k1, k2, delta, h):
-    """One channel: the injection at the new error e⁺, the model term f held."""
-    target = y - x1 - h * x2 - h * h * f  # the error the model alone would leave
-    r, s = sta_smooth(sta_implicit_error(target, h * k1, h * h * k2, delta), delta)
-    x2n = x2 + h * (f + k2 * s)
-    return x1 + h * (x2n + k1 * r), x2n
+def zeroing(positions) -> Callable[[np.ndarray], np.ndarray]:
+    """``predict(q)``: the kernel vector ``q`` with the entries at ``positions`` set to 0.
 
-
-@kernel
-def sta_implicit_update(t, x, u, p):
-    """Block kernel of the "implicit" super-twisting observer."""
-    g, h = _active(p, u, 11), p[22]
-    zeta, y2, q, f1, f2 = _held_terms(x, u, p[6:11])
-    eta = (x[0] + h * (q + g[5] * zeta)) / (1.0 + h * g[5])  # backward Euler, Lη at the end
-    a1, b1 = _sta_implicit_channel(x[1], x[2], u[2], f1, g[0], g[1], g[4], h)
-    a2, b2 = _sta_implicit_channel(x[3], x[4], y2, f2, g[2], g[3], g[4], h)
-    return eta, a1, b1, a2, b2
-
-
-#: The kind's code in :func:`_derivative` and the kernel vector.
-_CODE = {"hgo": 0, "sta": 1, "ehgo": 2}
-#: Block kernel of each observer's recommended method.
-_RECOMMENDED = {"hgo": hgo_zoh_update, "ehgo": ehgo_zoh_update, "sta": sta_implicit_update}
-
-
-# ------------------------------------------------------- build-time maps
-
-def zoh_chain(poly, eps: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact one-sample map (Φ, Γ) of one channel's linear part, inputs (y, f) held.
-
-    The channel ξ̂̇1 = ξ̂2 + l1 e, ξ̂̇2 = f [+ σ̂] + l2 e [, σ̂̇ = l3 e] with
-    e = y − ξ̂1 and lk = ``poly[k-1]`` / ε^k (the HGO's hi,k or the extended
-    HGO's ai,k): ċ = A c + B (y, f), A = (the integrator chain) − l e1ᵀ,
-    B = [l, e2]. Φ = e^{A Ts}, Γ = ∫₀^Ts e^{A s} ds B, from the exponential of
-    the augmented matrix [[A, B], [0, 0]] Ts.
+    The predicting params of a form: an observer's injection gains zeroed,
+    its model and widths kept.
     """
-    n = len(poly)
-    gains = np.array([c / eps ** (k + 1) for k, c in enumerate(poly)])
-    A = np.eye(n, k=1)
-    A[:, 0] -= gains
-    B = np.zeros((n, 2))
-    B[:, 0], B[1, 1] = gains, 1.0
-    return _zoh(A, B, Ts)
+    positions = tuple(int(i) for i in positions)
+
+    def predict(q):
+        mask = np.zeros(len(q), bool)
+        mask[list(positions)] = True
+        return np.where(mask, 0.0, q)
+    return predict
 
 
-def _zoh(A, B, Ts):
+def explicit_form(method: str, predict: Callable[[np.ndarray], np.ndarray] | None = None
+                  ) -> Callable:
+    """The ``"euler"`` or ``"rk4"`` form of any block with a continuous state kernel.
+
+    Parameters
+    ----------
+    method : {"euler", "rk4"}
+    predict : callable, optional
+        ``predict(q) -> q``: the params of a step without a fresh measurement
+        (:func:`zeroing` of the injection gains). Default: the same params
+        (the step reads the held, stale measurement).
+
+    Returns
+    -------
+    callable
+        ``form(block, Ts, name) -> NonlinearIOSystem``; the block's kernel
+        vector is ``[q, predict(q), Ts]`` after the continuous block's params.
+    """
+    if method not in ("euler", "rk4"):
+        raise ValueError(f"explicit forms are 'euler' and 'rk4', got {method!r}")
+
+    def form(block, Ts, name=None):
+        kernels = getattr(block, "kernels", None)
+        if getattr(kernels, "rhs", None) is None:
+            raise ValueError(f"block {getattr(block, 'name', block)!r} has no continuous "
+                             f"state kernel (sys.kernels.rhs): it has no {method} form")
+        q0 = block.kernel_params({})
+        update = explicit_update(kernels.rhs, block.nstates, len(q0), block.ninputs, method)
+        return discrete_block(block, Ts, update,
+                              lambda q: np.concatenate([q if predict is None else predict(q),
+                                                        [Ts]]),
+                              method, name)
+    form.__name__ = f"{method}_form"
+    form.__doc__ = f"The {method} form of a block with continuous kernels (:func:`explicit_form`)."
+    return form
+
+
+#: The forms every block with a continuous state kernel has, stepping it as it is.
+GENERIC_FORMS = {"rk4": explicit_form("rk4"), "euler": explicit_form("euler")}
+
+
+# ------------------------------------------------------------ zero-order hold
+
+def zoh_map(A, B, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact one-sample map (Φ, Γ) of ẋ = A x + B u with u held: the exponential of
+    the augmented matrix [[A, B], [0, 0]] Ts."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
     n, m = B.shape
     Z = np.zeros((n + m, n + m))
     Z[:n, :n], Z[:n, n:] = A, B
@@ -282,143 +207,187 @@ def _zoh(A, B, Ts):
     return E[:n, :n], E[:n, n:]
 
 
-def _zoh_set(gains, degree, Ts):
-    """The "zoh" coefficients of one gain vector: the η map, then each channel's Φ, Γ."""
-    l_eta = gains[2 * degree + 2]
-    phi, gam = _zoh(np.array([[-l_eta]]), np.array([[l_eta, 1.0]]), Ts)
-    out = [phi.ravel(), gam.ravel()]
-    for i in (0, 1):
-        phi, gam = zoh_chain(gains[i * degree:(i + 1) * degree], gains[2 * degree + i], Ts)
-        out += [phi.ravel(), gam.ravel()]
-    return np.concatenate(out)
+def zoh_chain(poly, eps: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact one-sample map (Φ, Γ) of one channel's linear part, inputs (y, f) held.
+
+    The channel ξ̂̇1 = ξ̂2 + l1 e, ξ̂̇2 = f [+ σ̂] + l2 e [, σ̂̇ = l3 e] with
+    e = y − ξ̂1 and lk = ``poly[k-1]`` / ε^k (the HGO's hi,k or the extended
+    HGO's ai,k): ċ = A c + B (y, f), A = (the integrator chain) − l e1ᵀ,
+    B = [l, e2]. Φ = e^{A Ts}, Γ = ∫₀^Ts e^{A s} ds B (:func:`zoh_map`).
+    """
+    n = len(poly)
+    gains = np.array([c / eps ** (k + 1) for k, c in enumerate(poly)])
+    A = np.eye(n, k=1)
+    A[:, 0] -= gains
+    B = np.zeros((n, 2))
+    B[:, 0], B[1, 1] = gains, 1.0
+    return zoh_map(A, B, Ts)
 
 
 # ------------------------------------------------------------ the blocks
 
-def _kind(block) -> str:
-    if isinstance(block, ct.InputOutputSystem) and block.isdtime(strict=True):
-        raise ValueError(f"block {block.name!r} is discrete already (dt={block.dt!r}); "
-                         f"discretize its continuous form")
-    kernels = getattr(block, "kernels", None)
-    kind = _KINDS.get(getattr(kernels, "rhs", None))
-    if kind is None:
-        raise ValueError(f"block {getattr(block, 'name', block)!r} is not the HGO, the extended "
-                         f"HGO or the super-twisting observer: it has no discrete form")
-    return kind
-
-
-def _method(kind: str, method) -> str:
-    if method in (None, "auto"):
-        return METHODS[kind][0]
-    if method not in METHODS[kind]:
-        raise ValueError(f"unknown discretization {method!r} for the {kind} observer; choose one "
-                         f"of {', '.join(METHODS[kind])} or 'auto' (= {METHODS[kind][0]})")
-    return method
-
-
-def discretize(block: ct.NonlinearIOSystem, Ts: float, method: str | None = "auto",
-               name: str | None = None) -> ct.NonlinearIOSystem:
-    """The discrete-time form of a continuous HGO, extended HGO or super-twisting block.
+def discrete_block(block, Ts: float, update: Callable, derived: Callable[[np.ndarray], np.ndarray],
+                   method: str, name: str | None = None) -> ct.NonlinearIOSystem:
+    """A form's discrete-time block: ``update`` over the continuous block's params.
 
     Parameters
     ----------
     block : control.NonlinearIOSystem
-        A block of :func:`~nhcontrol.blocks.estimators.hgo.hgo_estimator`,
-        :func:`~nhcontrol.blocks.estimators.ehgo.ehgo_estimator` or
-        :func:`~nhcontrol.blocks.estimators.sta.sta_estimator`; its gains,
-        nominal model, params, checks and initial state are kept.
+        The continuous block (a :func:`~nhcontrol.blocks.compiled.compiled_block`):
+        its output kernel, signals, params, checks and initial state are kept.
     Ts : float
-        Sample time [s], > 0.
+        Sample time [s] (checked by :func:`discretize`).
+    update : numba function
+        ``update(t, x, u, p) -> x+``; ``u`` ends with ``meas_fresh``.
+    derived : callable
+        ``derived(q) -> array``: what ``update`` reads after the continuous
+        kernel vector ``q`` (recomputed from the checked ``q`` when
+        ``params=`` overrides it).
     method : str
-        ``"euler"``, ``"rk4"``, ``"zoh"`` (HGO and extended HGO) or
-        ``"implicit"`` (super-twisting); ``"auto"`` or None: the recommended
-        one (:data:`METHODS`, first), ``"zoh"`` or ``"implicit"``.
+        The form's name (``sys.discretization``).
     name : str, optional
-        Block name (default: the continuous block's).
-
-    Returns
-    -------
-    control.NonlinearIOSystem
-        Discrete time with ``dt = Ts``; inputs ``x_meas, y_meas, theta_meas,
-        tau_r, tau_l, meas_fresh`` (:data:`DISCRETE_INPUTS`); the continuous
-        block's states, outputs and params (overrides through ``params=`` are
-        checked as the continuous block checks them, and the exact maps are
-        recomputed from them); ``sys.kernels.update`` is the allocation-free
-        step, ``sys.initial_state`` the continuous block's.
-
-    Raises
-    ------
-    ValueError
-        ``Ts`` not a finite number > 0, an unknown ``method``, or a block
-        that is none of the three observers.
+        Block name (default the continuous block's).
     """
-    kind = _kind(block)
-    method = _method(kind, method)
-    if not finite("sample time Ts", Ts) > 0:
-        raise ValueError(f"sample time Ts must be > 0, got {Ts!r}")
-    Ts = float(Ts)
     names = tuple(block.kernels.params)
-    n = _N[kind]
-    degree = 3 if kind == "ehgo" else 2
-    zeroed = np.array([k.split("_", 1)[1] not in _KEPT_IN_PREDICTION for k in names[:n - 5]]
-                      + [False] * 5)
-
-    def derived(q):  # what the kernel reads after the named params
-        predicting = np.where(zeroed, 0.0, q)
-        exact = ([_zoh_set(q, degree, Ts), _zoh_set(predicting, degree, Ts)]
-                 if method == "zoh" else [])
-        return np.concatenate([predicting, [Ts], *exact, [method == "rk4", _CODE[kind]]])
+    q0 = np.asarray(block.kernel_params({}), float)
 
     def validate(p):
-        # the continuous block's own checks; the derived entries then follow the
-        # named ones (compiled_block appends its table after them: unread)
+        # the continuous block's own checks; the derived entries then follow
         q = block.kernel_params(dict(zip(names, p)))
         return np.concatenate([q, derived(q)])
 
-    update = (_RECOMMENDED[kind] if method == METHODS[kind][0] else
-              explicit_update7 if kind == "ehgo" else explicit_update5)
-    kernels = BlockKernels(out=observer_output_tuple, update=update,
-                           feedthrough=False, params=names)
-    sys = compiled_block(kernels, inputs=DISCRETE_INPUTS, outputs=ESTIMATE_SIGNALS,
-                         states=block.state_labels, params=dict(block.params),
-                         validate=validate, name=name or block.name, dt=Ts,
-                         table=derived(block.kernel_params({})))
-    sys.initial_state = block.initial_state
+    kernels = BlockKernels(out=block.kernels.out, update=update,
+                           feedthrough=block.kernels.feedthrough, params=names)
+    sys = compiled_block(kernels, inputs=tuple(block.input_labels) + ("meas_fresh",),
+                         outputs=block.output_labels, states=block.state_labels,
+                         params=dict(block.params), validate=validate, name=name or block.name,
+                         dt=Ts, table=np.concatenate([q0[len(names):], derived(q0)]))
+    sys.initial_state = getattr(block, "initial_state", None)
     sys.discretization = method
     return sys
 
 
-def hgo_discrete(Ts: float, method: str = "zoh", **settings) -> ct.NonlinearIOSystem:
-    """:func:`discretize` of ``hgo_estimator(**settings)`` (gains, ``p0``, ``xhat0``, ``name``)."""
-    return discretize(hgo_estimator(**settings), Ts, method)
+#: Per registered entry: (entry, (state kernel, param names) of its block, or None).
+_OWNERS: dict = {}
 
 
-def ehgo_discrete(Ts: float, method: str = "zoh", **settings) -> ct.NonlinearIOSystem:
-    """:func:`discretize` of ``ehgo_estimator(**settings)``."""
-    return discretize(ehgo_estimator(**settings), Ts, method)
+def _signature(block):
+    kernels = getattr(block, "kernels", None)
+    return None if kernels is None else (kernels.rhs, tuple(kernels.params))
 
 
-def sta_discrete(Ts: float, method: str = "implicit", **settings) -> ct.NonlinearIOSystem:
-    """:func:`discretize` of ``sta_estimator(**settings)``."""
-    return discretize(sta_estimator(**settings), Ts, method)
+def forms_of(block) -> tuple[str | None, Mapping[str, Callable]]:
+    """The registered estimator whose block ``block`` is, and its forms.
+
+    Matched by the state kernel and the param names of the entry's block
+    on the circle (built once per entry). None and ``{}``: no registered
+    estimator with forms has that block.
+    """
+    from ...spec import resolve  # the spec module imports the blocks
+    want = _signature(block)
+    for name, entry in ESTIMATORS.items():
+        if not entry.forms or want is None:
+            continue
+        cached = _OWNERS.get(name)
+        if cached is None or cached[0] is not entry:
+            try:
+                sig = _signature(entry.build(resolve("circle", estimator=name)))
+            except Exception:  # noqa: BLE001 - an entry that cannot be built owns nothing
+                sig = None
+            cached = _OWNERS[name] = (entry, sig)
+        if cached[1] == want:
+            return name, entry.forms
+    return None, {}
+
+
+def _method(label: str, forms: Mapping[str, Callable], method) -> str:
+    if method in (None, "auto"):
+        return next(iter(forms))
+    if method not in forms:
+        raise ValueError(f"unknown discretization {method!r} for the {label} estimator; choose "
+                         f"one of {', '.join(forms)} or 'auto' (= {next(iter(forms))})")
+    return method
+
+
+def discretize(block: ct.NonlinearIOSystem, Ts: float, method: str | None = "auto",
+               name: str | None = None, forms: Mapping[str, Callable] | None = None,
+               label: str | None = None) -> ct.NonlinearIOSystem:
+    """The discrete-time form ``method`` of a continuous estimator block.
+
+    Parameters
+    ----------
+    block : control.NonlinearIOSystem
+        A continuous estimator block, e.g. of
+        :func:`~nhcontrol.blocks.estimators.hgo.hgo_estimator`; its gains,
+        nominal model, params, checks and initial state are kept.
+    Ts : float
+        Sample time [s], > 0.
+    method : str
+        A name of ``forms``; ``"auto"`` or None: the first (the recommended).
+    name : str, optional
+        Block name (default: the continuous block's).
+    forms : mapping, optional
+        ``{method: form(block, Ts, name)}``. Default: the forms of the
+        registered estimator whose block this is (:func:`forms_of`).
+    label : str, optional
+        The estimator's name in error messages (default: the registered
+        one's, else the block's).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Discrete time with ``dt = Ts``; the continuous block's inputs then
+        ``meas_fresh``; its states, outputs and params (overrides through
+        ``params=`` are checked as the continuous block checks them, and
+        what the form derives from them is recomputed);
+        ``sys.kernels.update`` is the step, ``sys.discretization`` the
+        method, ``sys.initial_state`` the continuous block's.
+
+    Raises
+    ------
+    ValueError
+        ``Ts`` not a finite number > 0, a discrete block, a block of no
+        registered estimator with forms (without ``forms``), or a
+        ``method`` it does not have.
+    """
+    if isinstance(block, ct.InputOutputSystem) and block.isdtime(strict=True):
+        raise ValueError(f"block {block.name!r} is discrete already (dt={block.dt!r}); "
+                         f"discretize its continuous form")
+    owner = None
+    if forms is None:
+        owner, forms = forms_of(block)
+        if not forms:
+            raise ValueError(f"block {getattr(block, 'name', block)!r} is the block of no "
+                             f"registered estimator with discrete forms (those with forms: "
+                             f"{', '.join(n for n, e in ESTIMATORS.items() if e.forms)}); "
+                             f"pass forms=, e.g. discrete.GENERIC_FORMS")
+    if not forms:
+        raise ValueError(f"the {label or getattr(block, 'name', block)} estimator has no "
+                         f"discrete-time forms")
+    method = _method(label or owner or repr(getattr(block, "name", block)), forms, method)
+    if not finite("sample time Ts", Ts) > 0:
+        raise ValueError(f"sample time Ts must be > 0, got {Ts!r}")
+    sys = forms[method](block, float(Ts), name)
+    sys.discretization = method
+    return sys
+
+
+def discrete_form(spec, Ts: float, method: str | None = "auto") -> ct.NonlinearIOSystem:
+    """The discrete form of a loop specification's estimator block.
+
+    ``spec.estimator.build(spec)`` is discretized by :func:`discretize`
+    with the forms of its entry.
+    """
+    entry = spec.estimator
+    return discretize(entry.build(spec), Ts, method, forms=entry.forms, label=entry.name)
 
 
 def form_of(entry):
-    """The discrete-form builder of a registry entry: its own hook, or this module's.
+    """``discrete_form`` if the registry entry has discrete-time forms, else None.
 
     Returns
     -------
     callable or None
         ``form(spec, Ts, method)``; None: the estimator has no discrete form.
     """
-    if entry.discrete_form is not None:
-        return entry.discrete_form
-    return discrete_form if entry.name in METHODS else None
-
-
-def discrete_form(spec, Ts: float, method: str | None = "auto") -> ct.NonlinearIOSystem:
-    """The discrete form of a loop specification's estimator block (the registry's hook).
-
-    ``spec.estimator.build(spec)`` is discretized by :func:`discretize`.
-    """
-    return discretize(spec.estimator.build(spec), Ts, method)
+    return discrete_form if entry.forms else None

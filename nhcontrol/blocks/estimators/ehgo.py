@@ -9,16 +9,19 @@ import control as ct
 import numpy as np
 
 from ...kernel import kernel
-from ...registry import ESTIMATORS, EstimatorEntry
+from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
 from ...systems.wmr import WMRParameters, nf_derivative
-from .common import XHAT0_TRACKING, measured_errors, observer_block, validate_observer_gains
+from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block,
+                     validate_observer_gains)
+from .discrete import discrete_block, discretize, explicit_form, explicit_update, zeroing
 from .hgo import (HGO_POSTURE, HGO_STATES, HGO_TRACKING, hgo_estimator,
-                  hgo_gains, hgo_initial_state)
+                  hgo_gains, hgo_initial_state, zoh_coefficients)
 
 __all__ = ["EHGO_STATES", "EHGO_GAIN_NAMES", "EHGO_PREFIX", "EHGO_TRACKING", "EHGO_POSTURE",
            "ehgo_rhs", "extended_gains", "extend_hgo_gains", "validate_ehgo_gains",
            "ehgo_estimator", "is_extended", "observer_estimator", "ehgo_block_rhs",
-           "ehgo_block_rhs_tuple", "ehgo_derivative"]
+           "ehgo_block_rhs_tuple", "ehgo_derivative", "EHGO_FORMS", "ehgo_discrete",
+           "ehgo_zoh_form", "ehgo_zoh_update", "EHGO_LINEAR", "EHGO_TRADEOFF"]
 
 EHGO_STATES = HGO_STATES + ("sigma1_hat", "sigma2_hat")
 EHGO_GAIN_NAMES = ("a11", "a12", "a13", "a21", "a22", "a23", "eps1", "eps2", "L_eta")
@@ -193,9 +196,77 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
                            EHGO_STATES, gains, p0, z0, name)
 
 
+# ------------------------------------------------------- discrete-time forms
+#
+# The kernel vector as the HGO's (hgo.py): the continuous block's (9 gains, the
+# nominal model), the predicting copy, Ts, then for "zoh" per set the η map and
+# each channel's Φ (3 × 3) then Γ (3 × 2): 3 + 2 × 15 coefficients a set.
+
+_NP = len(EHGO_GAIN_NAMES) + 5
+_ZOH_SET = 3 + 2 * 15
+#: The injection gains (a11 … a23, L_eta), zeroed in the predicting params.
+_PREDICT = zeroing([0, 1, 2, 3, 4, 5, 8])
+
+
+@kernel
+def zoh_chain3(c, o, x1, x2, x3, y, f):
+    """Φ (x1, x2, x3) + Γ (y, f): one extended-HGO channel, at ``c[o:o + 15]``."""
+    return (c[o] * x1 + c[o + 1] * x2 + c[o + 2] * x3 + c[o + 9] * y + c[o + 10] * f,
+            c[o + 3] * x1 + c[o + 4] * x2 + c[o + 5] * x3 + c[o + 11] * y + c[o + 12] * f,
+            c[o + 6] * x1 + c[o + 7] * x2 + c[o + 8] * x3 + c[o + 13] * y + c[o + 14] * f)
+
+
+@kernel
+def ehgo_zoh_update(t, x, u, p):
+    """Block kernel of the "zoh" extended HGO (σ̂i the third state of channel i): the
+    HGO's exponential Euler step (:func:`~nhcontrol.blocks.estimators.hgo.hgo_zoh_update`)."""
+    zeta, y2, q, f1, f2 = held_terms(x, u, p[9:_NP])
+    o = 2 * _NP + 1 if u[5] > 0.5 else 2 * _NP + 1 + _ZOH_SET
+    a1, b1, c1 = zoh_chain3(p, o + 3, x[1], x[2], x[5], u[2], f1)
+    a2, b2, c2 = zoh_chain3(p, o + 18, x[3], x[4], x[6], y2, f2)
+    return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2, c1, c2
+
+
+def ehgo_zoh_form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
+    """The "zoh" form (:func:`ehgo_zoh_update`) of an :func:`ehgo_estimator` block."""
+    def derived(q):
+        predicting = _PREDICT(q)
+        return np.concatenate([predicting, [Ts], zoh_coefficients(q, 3, Ts),
+                               zoh_coefficients(predicting, 3, Ts)])
+    return discrete_block(block, Ts, ehgo_zoh_update, derived, "zoh", name)
+
+
+ehgo_euler_update = explicit_update(ehgo_block_rhs_tuple, len(EHGO_STATES), _NP, 5, "euler",
+                                    module=__name__, name="ehgo_euler_update")
+ehgo_rk4_update = explicit_update(ehgo_block_rhs_tuple, len(EHGO_STATES), _NP, 5, "rk4",
+                                  module=__name__, name="ehgo_rk4_update")
+
+#: The extended HGO's discrete-time forms, the recommended first.
+EHGO_FORMS = {"zoh": ehgo_zoh_form, "rk4": explicit_form("rk4", _PREDICT),
+              "euler": explicit_form("euler", _PREDICT)}
+
+
+def ehgo_discrete(Ts: float, method: str = "zoh", **settings) -> ct.NonlinearIOSystem:
+    """The discrete form ``method`` (:data:`EHGO_FORMS`) of ``ehgo_estimator(**settings)``."""
+    return discretize(ehgo_estimator(**settings), Ts, method, forms=EHGO_FORMS, label="ehgo")
+
+
+#: The extended HGO is its own linear equivalent (cubic channel polynomials).
+EHGO_LINEAR = LinearForm(equivalent=dict, exact=True)
+
+#: The trade-off's view: ε is ε1 = ε2; the velocity bias ε² (a21/a23) ω_d d.
+EHGO_TRADEOFF = TradeoffForm(
+    settings=lambda eps: {"eps": eps},
+    gains=lambda g, eps: {**g, "eps1": eps, "eps2": eps},
+    chains=lambda g: [(g["a11"], g["a12"], g["a13"]), (g["a21"], g["a22"], g["a23"])],
+    bias=lambda g, eps, d, frequency: eps**2 * g["a21"] / g["a23"] * frequency * d,
+    label="extended HGO")
+
+
 ESTIMATORS.register(EstimatorEntry(
     "ehgo", build=lambda spec: ehgo_estimator(**spec.estimator_gains, p0=spec.nominal,
                                               xhat0=spec.xhat0),
     gains=lambda kind, eps: extend_hgo_gains(hgo_gains(kind, eps)),
     validate=lambda g: validate_ehgo_gains(**g), uses_eps=True,
+    forms=EHGO_FORMS, linear=EHGO_LINEAR, tradeoff=EHGO_TRADEOFF,
     help="extended high-gain observer: the HGO plus a disturbance estimate per channel"))

@@ -13,15 +13,18 @@ import control as ct
 import numpy as np
 
 from ...kernel import kernel
-from ...registry import ESTIMATORS, EstimatorEntry
+from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
 from ...systems.wmr import WMRParameters, nf_derivative, normal_form
-from .common import (XHAT0_TRACKING, measured_errors, observer_block, pose_guess,
+from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block, pose_guess,
                      validate_observer_gains)
+from .discrete import (discrete_block, discretize, explicit_form, explicit_update, zeroing,
+                       zoh_chain, zoh_map)
 
 __all__ = ["HGO_STATES", "HGO_GAIN_NAMES", "HGO_PREFIX", "HGO_TRACKING", "HGO_POSTURE", "hgo_rhs",
            "hgo_injection", "validate_hgo_gains", "hgo_initial_state", "hgo_estimator",
            "hgo_block_rhs", "hgo_block_rhs_tuple", "hgo_gains", "hgo_derivative",
-           "injection_terms"]
+           "injection_terms", "HGO_FORMS", "hgo_discrete", "hgo_zoh_form", "hgo_zoh_update",
+           "zoh_coefficients", "HGO_LINEAR", "HGO_TRADEOFF"]
 
 HGO_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
 HGO_GAIN_NAMES = ("h11", "h12", "h21", "h22", "eps1", "eps2", "L_eta")
@@ -203,8 +206,98 @@ def hgo_gains(kind: str = "tracking", eps: float | None = None) -> dict[str, flo
     return gains
 
 
+# ------------------------------------------------------- discrete-time forms
+#
+# The kernel vector of the discrete forms: the continuous block's (7 gains, then
+# the nominal model), the same with the injection gains zeroed (the prediction,
+# for a sample without a fresh measurement), Ts, then for "zoh" per set,
+# correcting then predicting, the η map (φ, γζ, γq) and each channel's Φ then Γ
+# (row-major): 3 + 2 × 8 coefficients a set.
+
+_NP = len(HGO_GAIN_NAMES) + 5
+_ZOH_SET = 3 + 2 * 8
+#: The injection gains (h11 … h22, L_eta), zeroed in the predicting params.
+_PREDICT = zeroing([0, 1, 2, 3, 6])
+
+
+@kernel
+def zoh_chain2(c, o, x1, x2, y, f):
+    """Φ (x1, x2) + Γ (y, f): one HGO channel, Φ then Γ row-major at ``c[o:o + 8]``."""
+    return (c[o] * x1 + c[o + 1] * x2 + c[o + 4] * y + c[o + 5] * f,
+            c[o + 2] * x1 + c[o + 3] * x2 + c[o + 6] * y + c[o + 7] * f)
+
+
+@kernel
+def hgo_zoh_update(t, x, u, p):
+    """Block kernel of the "zoh" HGO: the exact channel maps of the kernel vector.
+
+    The observer's linear part, the output injection and each channel's
+    integrator chain stepped exactly (zero-order hold), with the nominal
+    model's nonlinear terms (ξ̇i,2's ᾱ + Γ̄0 + β̄0 τ and η̇'s ξ1,2 ξ2,1) held
+    over the sample: an exponential Euler step. The error poles map to
+    e^{λ Ts}, inside the unit circle at every Ts.
+    """
+    zeta, y2, q, f1, f2 = held_terms(x, u, p[7:_NP])
+    o = 2 * _NP + 1 if u[5] > 0.5 else 2 * _NP + 1 + _ZOH_SET
+    a1, b1 = zoh_chain2(p, o + 3, x[1], x[2], u[2], f1)
+    a2, b2 = zoh_chain2(p, o + 11, x[3], x[4], y2, f2)
+    return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2
+
+
+def zoh_coefficients(gains, degree: int, Ts: float) -> np.ndarray:
+    """The "zoh" coefficients of one gain vector: the η map, then each channel's Φ, Γ.
+
+    ``gains``: per channel ``degree`` polynomial coefficients, then ε1, ε2
+    and Lη (the HGO's, degree 2, or the extended HGO's, degree 3).
+    """
+    l_eta = gains[2 * degree + 2]
+    phi, gam = zoh_map(np.array([[-l_eta]]), np.array([[l_eta, 1.0]]), Ts)
+    out = [phi.ravel(), gam.ravel()]
+    for i in (0, 1):
+        phi, gam = zoh_chain(gains[i * degree:(i + 1) * degree], gains[2 * degree + i], Ts)
+        out += [phi.ravel(), gam.ravel()]
+    return np.concatenate(out)
+
+
+def hgo_zoh_form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
+    """The "zoh" form (:func:`hgo_zoh_update`) of an :func:`hgo_estimator` block."""
+    def derived(q):
+        predicting = _PREDICT(q)
+        return np.concatenate([predicting, [Ts], zoh_coefficients(q, 2, Ts),
+                               zoh_coefficients(predicting, 2, Ts)])
+    return discrete_block(block, Ts, hgo_zoh_update, derived, "zoh", name)
+
+
+hgo_euler_update = explicit_update(hgo_block_rhs_tuple, len(HGO_STATES), _NP, 5, "euler",
+                                   module=__name__, name="hgo_euler_update")
+hgo_rk4_update = explicit_update(hgo_block_rhs_tuple, len(HGO_STATES), _NP, 5, "rk4",
+                                 module=__name__, name="hgo_rk4_update")
+
+#: The HGO's discrete-time forms, the recommended first (``docs/estimators.md``).
+HGO_FORMS = {"zoh": hgo_zoh_form, "rk4": explicit_form("rk4", _PREDICT),
+             "euler": explicit_form("euler", _PREDICT)}
+
+
+def hgo_discrete(Ts: float, method: str = "zoh", **settings) -> ct.NonlinearIOSystem:
+    """The discrete form ``method`` (:data:`HGO_FORMS`) of ``hgo_estimator(**settings)``."""
+    return discretize(hgo_estimator(**settings), Ts, method, forms=HGO_FORMS, label="hgo")
+
+
+#: The HGO is its own linear equivalent (its injection is linear).
+HGO_LINEAR = LinearForm(equivalent=dict, exact=True)
+
+#: The trade-off's view: ε is ε1 = ε2; the velocity bias ε (h21/h22) d.
+HGO_TRADEOFF = TradeoffForm(
+    settings=lambda eps: {"eps": eps},
+    gains=lambda g, eps: {**g, "eps1": eps, "eps2": eps},
+    chains=lambda g: [(g["h11"], g["h12"]), (g["h21"], g["h22"])],
+    bias=lambda g, eps, d, frequency: eps * g["h21"] / g["h22"] * d,
+    label="HGO")
+
+
 ESTIMATORS.register(EstimatorEntry(
     "hgo", build=lambda spec: hgo_estimator(**spec.estimator_gains, p0=spec.nominal,
                                             xhat0=spec.xhat0),
     gains=hgo_gains, validate=lambda g: validate_hgo_gains(**g), uses_eps=True,
+    forms=HGO_FORMS, linear=HGO_LINEAR, tradeoff=HGO_TRADEOFF,
     help="the paper's high-gain observer (Eq. 72)"))

@@ -116,4 +116,5 @@ def odometry_estimator(Ts: float, p0: WMRParameters | None = None,
 ESTIMATORS.register(EstimatorEntry(
     "odometry", build=lambda spec: odometry_estimator(spec.sample_time, p0=spec.nominal,
                                                       xhat0=spec.xhat0),
-    discrete=True, help="pose sensor fixes, wheel-encoder dead reckoning between them"))
+    discrete=True, needs=("wheels",),
+    help="pose sensor fixes, wheel-encoder dead reckoning between them"))

@@ -20,15 +20,18 @@ import control as ct
 import numpy as np
 
 from ...kernel import kernel
-from ...registry import ESTIMATORS, EstimatorEntry
+from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
 from ...systems.wmr import WMRParameters, nf_derivative
-from .common import XHAT0_TRACKING, finite, measured_errors, observer_block
+from .common import XHAT0_TRACKING, finite, held_terms, measured_errors, observer_block
+from .discrete import discrete_block, discretize, explicit_form, explicit_update, zeroing
 from .hgo import HGO_STATES, hgo_initial_state
 
 __all__ = ["STA_STATES", "STA_GAIN_NAMES", "STA_PREFIX", "STA_BOUNDS", "STA_TRACKING",
            "STA_POSTURE", "sta_smooth", "sta_injection", "sta_rhs", "sta_block_rhs",
            "sta_injection_terms", "sta_derivative", "sta_block_rhs_tuple",
-           "levant_gains", "sta_gains", "validate_sta_gains", "sta_estimator"]
+           "levant_gains", "sta_gains", "validate_sta_gains", "sta_estimator", "STA_FORMS",
+           "sta_discrete", "sta_implicit_form", "sta_implicit_update", "sta_implicit_error",
+           "sta_equivalent_hgo", "STA_LINEAR", "STA_TRADEOFF"]
 
 STA_STATES = HGO_STATES
 STA_GAIN_NAMES = ("k11", "k12", "k21", "k22", "delta", "L_eta")
@@ -318,8 +321,140 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
                           STA_STATES, gains, p0, hgo_initial_state(xhat0, p0), name)
 
 
+# ------------------------------------------------------- discrete-time forms
+#
+# The kernel vector of the discrete forms: the continuous block's (6 gains, the
+# nominal model), the same with the injection gains zeroed (the prediction), Ts.
+
+_NP = len(STA_GAIN_NAMES) + 5
+#: The injection gains (k11 … k22, L_eta), zeroed in the predicting params; δ is kept.
+_PREDICT = zeroing([0, 1, 2, 3, 5])
+
+
+@kernel
+def sta_implicit_error(target, a, b, delta):
+    """The e with e + a φ1(e) + b φ2(e) = target (a, b ≥ 0; φ of :func:`sta_smooth`).
+
+    The left side is odd and strictly increasing, so the root is unique and
+    lies between 0 and ``target``: Newton's method from the root of the
+    linearization at 0, kept inside that bracket by bisection. φ1' = φ2 / (2 φ1)
+    (φ1² is the integral of φ2), 1/√(2δ) at 0; φ2' = (1 − φ2²)/δ.
+    """
+    if target == 0.0 or (a == 0.0 and b == 0.0):
+        return target
+    lo, hi = min(0.0, target), max(0.0, target)
+    e = target / (1.0 + a / math.sqrt(2.0 * delta) + b / delta)
+    for _ in range(200):
+        r, s = sta_smooth(e, delta)
+        g = e + a * r + b * s - target
+        if g == 0.0:
+            return e
+        if g > 0.0:
+            hi = e
+        else:
+            lo = e
+        d1 = 1.0 / math.sqrt(2.0 * delta) if r == 0.0 else s / (2.0 * r)
+        nxt = e - g / (1.0 + a * d1 + b * (1.0 - s * s) / delta)
+        if not lo < nxt < hi:
+            nxt = 0.5 * (lo + hi)
+        if abs(nxt - e) <= 1e-15 * abs(nxt) or hi - lo <= 1e-15 * abs(nxt):
+            return nxt
+        e = nxt
+    return e
+
+
+@kernel
+def _sta_implicit_channel(x1, x2, y, f, k1, k2, delta, h):
+    """One channel: the injection at the new error e⁺, the model term f held."""
+    target = y - x1 - h * x2 - h * h * f  # the error the model alone would leave
+    r, s = sta_smooth(sta_implicit_error(target, h * k1, h * h * k2, delta), delta)
+    x2n = x2 + h * (f + k2 * s)
+    return x1 + h * (x2n + k1 * r), x2n
+
+
+@kernel
+def sta_implicit_update(t, x, u, p):
+    """Block kernel of the "implicit" super-twisting observer.
+
+    The injection taken at the end of the sample (backward Euler in the new
+    error, as in the implicit discretizations of the super-twisting algorithm
+    of Brogliato, Polyakov and Efimov, IEEE TAC 65(8), 2020), the model term
+    explicit: per channel e⁺ + Ts k1 φ1(e⁺) + Ts² k2 φ2(e⁺) = e_pred, whose
+    left side is odd and increasing, so e⁺ is unique (:func:`sta_implicit_error`).
+    Linearized it is backward Euler, z = 1/(1 − Ts λ): stable at every Ts.
+    """
+    g = p[:_NP] if u[5] > 0.5 else p[_NP:2 * _NP]
+    h = p[2 * _NP]
+    zeta, y2, q, f1, f2 = held_terms(x, u, p[6:_NP])
+    eta = (x[0] + h * (q + g[5] * zeta)) / (1.0 + h * g[5])  # backward Euler, Lη at the end
+    a1, b1 = _sta_implicit_channel(x[1], x[2], u[2], f1, g[0], g[1], g[4], h)
+    a2, b2 = _sta_implicit_channel(x[3], x[4], y2, f2, g[2], g[3], g[4], h)
+    return eta, a1, b1, a2, b2
+
+
+def sta_implicit_form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
+    """The "implicit" form (:func:`sta_implicit_update`) of an :func:`sta_estimator` block."""
+    return discrete_block(block, Ts, sta_implicit_update,
+                          lambda q: np.concatenate([_PREDICT(q), [Ts]]), "implicit", name)
+
+
+sta_euler_update = explicit_update(sta_block_rhs, len(STA_STATES), _NP, 5, "euler",
+                                   call=sta_block_rhs_tuple, module=__name__,
+                                   name="sta_euler_update")
+sta_rk4_update = explicit_update(sta_block_rhs, len(STA_STATES), _NP, 5, "rk4",
+                                 call=sta_block_rhs_tuple, module=__name__,
+                                 name="sta_rk4_update")
+
+#: The super-twisting observer's discrete-time forms, the recommended first.
+STA_FORMS = {"implicit": sta_implicit_form, "rk4": explicit_form("rk4", _PREDICT),
+             "euler": explicit_form("euler", _PREDICT)}
+
+
+def sta_discrete(Ts: float, method: str = "implicit", **settings) -> ct.NonlinearIOSystem:
+    """The discrete form ``method`` (:data:`STA_FORMS`) of ``sta_estimator(**settings)``."""
+    return discretize(sta_estimator(**settings), Ts, method, forms=STA_FORMS, label="sta")
+
+
+def sta_equivalent_hgo(gains) -> dict[str, float]:
+    """The HGO the smoothed super-twisting observer linearizes to at e = 0.
+
+    ε1 = ε2 = √(2δ), hi1 = ki1, hi2 = 2 ki2, Lη the same: φ1'(0) = 1/√(2δ)
+    and φ2'(0) = 1/δ (:func:`sta_smooth`), so ki1 φ1(e) ≈ (hi1/ε) e and
+    ki2 φ2(e) ≈ (hi2/ε²) e.
+    """
+    eps = math.sqrt(2.0 * float(gains["delta"]))
+    return {"h11": float(gains["k11"]), "h12": 2.0 * float(gains["k12"]),
+            "h21": float(gains["k21"]), "h22": 2.0 * float(gains["k22"]),
+            "eps1": eps, "eps2": eps, "L_eta": float(gains["L_eta"])}
+
+
+#: Its linearization at e = 0: an HGO (:func:`sta_equivalent_hgo`).
+STA_LINEAR = LinearForm(
+    equivalent=sta_equivalent_hgo,
+    rule=("eps1 = eps2 = sqrt(2 delta), h_i1 = k_i1, h_i2 = 2 k_i2, L_eta the same "
+          "(the smoothed injection's slopes at e = 0: k_i1/sqrt(2 delta), k_i2/delta)"))
+
+
+def _sta_bias(g, eps, d, frequency) -> float:
+    """Its smoothed injection holds k22 tanh(e/δ) = d at e = δ atanh(d/k22), where the
+    velocity error is k21 φ1(e) = k21 √(−½ δ ln(1 − (d/k22)²)); inf when d ≥ k22."""
+    ratio = d / g["k22"]
+    if ratio >= 1.0:
+        return math.inf
+    return g["k21"] * math.sqrt(-0.5 * g["delta"] * math.log1p(-ratio**2))
+
+
+#: The trade-off's view: its ε is √(2δ) (the equivalent HGO's), so it sets δ = ε²/2.
+STA_TRADEOFF = TradeoffForm(
+    settings=lambda eps: {"params": {STA_PREFIX + "delta": 0.5 * eps**2}},
+    gains=lambda g, eps: {**g, "delta": 0.5 * eps**2},
+    chains=lambda g: [(g["k11"], 2 * g["k12"]), (g["k21"], 2 * g["k22"])],
+    bias=_sta_bias, label="super-twisting (ε = √(2δ))")
+
+
 ESTIMATORS.register(EstimatorEntry(
     "sta", build=lambda spec: sta_estimator(**spec.estimator_gains, p0=spec.nominal,
                                             xhat0=spec.xhat0),
     gains=sta_gains, validate=lambda g: validate_sta_gains(**g),
+    forms=STA_FORMS, linear=STA_LINEAR, tradeoff=STA_TRADEOFF,
     help="super-twisting sliding-mode observer (Davila, Fridman and Levant 2005)"))
