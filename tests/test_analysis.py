@@ -337,7 +337,7 @@ def test_analysis_takes_the_registered_continuous_estimators():
 
 def test_sta_error_poles_are_the_equivalent_hgo_roots(sta_report):
     """The STA block's own linearized error poles = the analytic roots of its equivalent HGO."""
-    from nhcontrol.analysis.observer import sta_equivalent_hgo
+    from nhcontrol.blocks.estimators.sta import sta_equivalent_hgo
     from nhcontrol.blocks.estimators import STA_TRACKING
     obs = sta_report[0].report["observer"]
     hgo = sta_equivalent_hgo(STA_TRACKING)

@@ -52,8 +52,7 @@ import numpy as np
 
 from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
                            estimate_to_normal, TERM_NAMES)
-from ..blocks.estimators import (EHGO_GAIN_NAMES, HGO_GAIN_NAMES, extend_hgo_gains,
-                                 observer_estimator, state_estimator)
+from ..blocks.estimators import state_estimator
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..registry import ESTIMATORS, SYSTEMS
@@ -63,8 +62,8 @@ from .frames import error_observer, error_plant
 
 __all__ = ["AnalysisConfig", "analysis_loop", "aux_law", "linearizing_layer",
            "OperatingPointReport", "operating_point", "linearize", "close_loop", "rescaled_loop",
-           "analysis_estimators", "analysis_refusal", "sta_equivalent_hgo", "equivalent_hgo",
-           "BREAKS", "SCENARIO_REFERENCE", "NORMAL_FORM_STATES", "HGO_FAMILY", "HGO_EQUIVALENTS"]
+           "analysis_estimators", "analysis_refusal", "equivalent_hgo", "reference_observer",
+           "BREAKS", "SCENARIO_REFERENCE", "NORMAL_FORM_STATES"]
 
 #: Loop points: the break's input names (into the plant side) and output names.
 BREAKS = {"torque": (("w_tau_r", "w_tau_l"), ("tau_r", "tau_l")),
@@ -74,38 +73,27 @@ SCENARIO_REFERENCE = {"tracking": "circle", "posture": "posture"}
 _T = {name: k for k, name in enumerate(TERM_NAMES)}
 #: The first five states of a normal-form observer block (the HGO's).
 NORMAL_FORM_STATES = ("eta_hat", "xi11_hat", "xi12_hat", "xi21_hat", "xi22_hat")
-#: Estimators whose observer gains are the scenario's HGO gains (``hgo_gains``,
-#: ``eps``); state feedback reports and sweeps the HGO.
-HGO_FAMILY = ("state", "hgo", "ehgo")
 _REFUSALS: dict = {}  # name -> (entry, reason or None): the check builds a block
 
 
-def sta_equivalent_hgo(gains: Mapping[str, float]) -> dict[str, float]:
-    """The HGO the smoothed super-twisting observer linearizes to at e = 0.
-
-    ε1 = ε2 = √(2δ), hi1 = ki1, hi2 = 2 ki2, Lη the same: φ1'(0) = 1/√(2δ)
-    and φ2'(0) = 1/δ (:func:`nhcontrol.blocks.estimators.sta_smooth`), so
-    ki1 φ1(e) ≈ (hi1/ε) e and ki2 φ2(e) ≈ (hi2/ε²) e.
-    """
-    eps = math.sqrt(2.0 * float(gains["delta"]))
-    return {"h11": float(gains["k11"]), "h12": 2.0 * float(gains["k12"]),
-            "h21": float(gains["k21"]), "h22": 2.0 * float(gains["k22"]),
-            "eps1": eps, "eps2": eps, "L_eta": float(gains["L_eta"])}
-
-
-#: Observers (by registered name) whose linearization at e = 0 is an HGO:
-#: ``name -> (gains -> HGO gains, the rule in words)``.
-HGO_EQUIVALENTS = {
-    "sta": (sta_equivalent_hgo,
-            ("eps1 = eps2 = sqrt(2 delta), h_i1 = k_i1, h_i2 = 2 k_i2, L_eta the same "
-             "(the smoothed injection's slopes at e = 0: k_i1/sqrt(2 delta), k_i2/delta)")),
-}
+def reference_observer() -> str:
+    """The observer state feedback is reported beside: the first registered estimator whose
+    linear form is exact (:attr:`~nhcontrol.registry.LinearForm.exact`), the paper's HGO."""
+    for name, entry in ESTIMATORS.items():
+        if entry.measures and entry.linear is not None and entry.linear.exact:
+            return name
+    raise ValueError("no registered estimator is a high-gain observer (a linear form with "
+                     "exact=True): state feedback has no observer to report beside it")
 
 
 def equivalent_hgo(name: str, gains: Mapping[str, float] | None) -> dict[str, float] | None:
-    """The HGO gains the observer ``name`` with ``gains`` equals near e = 0 (None: not known)."""
-    rule = HGO_EQUIVALENTS.get(name)
-    return None if rule is None or gains is None else rule[0](gains)
+    """The HGO gains the observer ``name`` with ``gains`` equals near e = 0 (None: not known).
+
+    Its entry's :attr:`~nhcontrol.registry.EstimatorEntry.linear`
+    (:attr:`~nhcontrol.registry.LinearForm.equivalent`).
+    """
+    linear = ESTIMATORS[name].linear
+    return None if linear is None or gains is None else linear.equivalent(gains)
 
 
 def analysis_refusal(name: str) -> str | None:
@@ -256,8 +244,16 @@ class AnalysisConfig:
 
     @property
     def hgo_family(self) -> bool:
-        """State feedback, the HGO or the extended HGO: the HGO checks and ε sweeps apply."""
-        return self.estimator in HGO_FAMILY or not self.entry.measures
+        """State feedback or an observer that is a high-gain observer (its linear form is
+        exact: the HGO, the extended HGO): the HGO checks and ε sweeps apply."""
+        linear = self.entry.linear
+        return not self.entry.measures or (linear is not None and linear.exact)
+
+    @property
+    def observer_name(self) -> str:
+        """The estimator whose observer is analysed: this one, or for state feedback
+        (an estimator that reads the plant state) :func:`reference_observer`."""
+        return self.estimator if self.entry.measures else reference_observer()
 
     @property
     def sweeps_eps(self) -> bool:
@@ -272,11 +268,7 @@ class AnalysisConfig:
     @property
     def observer_gain_names(self) -> tuple[str, ...]:
         """The names ``observer`` may override."""
-        if self.estimator == "ehgo":
-            return EHGO_GAIN_NAMES
-        if self.hgo_family:
-            return HGO_GAIN_NAMES
-        gains = self.entry.gains
+        gains = ESTIMATORS[self.observer_name].gains
         return tuple(gains(self.scenario, None)) if gains is not None else ()
 
     @property
@@ -314,21 +306,23 @@ class AnalysisConfig:
     def hgo_gains(self) -> dict[str, float] | None:
         """The HGO gains of the analytic checks (scenario's, then overrides, then ``eps``).
 
-        HGO gains ``h11 … L_eta``; for ``estimator="ehgo"`` the extended
-        HGO's ``a11 … L_eta``, made from the scenario's pairs by
-        :func:`~nhcontrol.blocks.estimators.extend_hgo_gains`. For another
-        observer, the HGO its linearization at e = 0 equals
-        (:data:`HGO_EQUIVALENTS`; the STA:
+        The high-gain observer's own gains (its entry's ``gains(kind, None)``,
+        e.g. HGO gains ``h11 … L_eta``, the extended HGO's ``a11 … L_eta``),
+        the ``observer`` overrides, then what ``eps`` sets (it wins); for
+        state feedback those of :func:`reference_observer`. For another
+        observer, the HGO its linearization at e = 0 equals (its entry's
+        :attr:`~nhcontrol.registry.EstimatorEntry.linear`; the STA:
         ε = √(2δ), hi1 = ki1, hi2 = 2 ki2), or None if none is known.
         """
         if not self.hgo_family:
             return equivalent_hgo(self.estimator, self.observer_gains)
-        g = self._scenario.hgo_gains()
-        if self.estimator == "ehgo":
-            g = extend_hgo_gains(g)
+        gains = ESTIMATORS[self.observer_name].gains
+        g = dict(gains(self.scenario, None))
         g.update(self.observer)
         if self.eps is not None:
-            g.update(eps1=self.eps, eps2=self.eps)
+            base = gains(self.scenario, None)
+            g.update({k: v for k, v in gains(self.scenario, self.eps).items()
+                      if k not in base or base[k] != v})
         self.observer_block(g)  # validates: Hurwitz polynomials, eps > 0, L_eta > 0
         return g
 
@@ -359,16 +353,18 @@ class AnalysisConfig:
     def observer_block(self, gains: Mapping[str, float] | None = None) -> ct.NonlinearIOSystem:
         """The observer block with ``gains`` (default :attr:`observer_gains`).
 
-        The HGO family: the HGO or extended-HGO block (for state feedback,
-        the HGO reported beside it). Another observer: its entry's ``build``
-        on :attr:`spec` with these gains (the analysis' nominal parameters).
+        The HGO family: the high-gain observer's block (for state feedback,
+        :func:`reference_observer`'s), the system's own block if it has one.
+        Another observer: its entry's ``build`` on :attr:`spec` with these
+        gains (the analysis' nominal parameters).
         """
         if self.hgo_family:
             gains = self.hgo_gains if gains is None else gains
-            name = "ehgo" if self.estimator == "ehgo" else "hgo"
-            own = (self if self.estimator == name else replace(self, estimator=name)).own_block(
-                "estimator", name, estimator_gains=dict(gains), nominal=self.nominal)
-            return own or observer_estimator(gains, p0=self.nominal)  # else the WMR's
+            name = self.observer_name
+            cfg = self if self.estimator == name else replace(self, estimator=name)
+            changes = dict(estimator_gains=dict(gains), nominal=self.nominal)
+            own = cfg.own_block("estimator", name, **changes)
+            return own or cfg.entry.build(cfg.spec.replace(**changes))
         gains = self.observer_gains if gains is None else gains
         return self.entry.build(self.spec.replace(
             estimator_gains=None if gains is None else dict(gains), nominal=self.nominal))
@@ -376,11 +372,13 @@ class AnalysisConfig:
     def state_feedback(self) -> AnalysisConfig:
         """The same loop with state feedback (the comparisons' reference).
 
-        Observer overrides carry over only from the HGO (state feedback
-        reports the HGO); ``eps`` only from an observer that has one.
+        Observer overrides carry over only from the observer state feedback
+        reports (:func:`reference_observer`); ``eps`` only from an observer
+        that has one.
         """
         return replace(self, estimator="state",
-                       observer=self.observer if self.estimator in ("state", "hgo") else {},
+                       observer=self.observer if self.observer_name == reference_observer()
+                       else {},
                        eps=self.eps if self.sweeps_eps else None)
 
     @cached_property

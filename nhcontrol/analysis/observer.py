@@ -19,7 +19,7 @@ round-off, not an approximation.
 
 Any other normal-form observer block (``block=``) is linearized the same way;
 its error poles are compared with those of the HGO it equals near e = 0
-(:data:`HGO_EQUIVALENTS`): for the super-twisting observer, whose smoothed
+(its registry entry's ``linear`` form): for the super-twisting observer, whose smoothed
 injection ki1 φ1(e), ki2 φ2(e) has slopes ki1/√(2δ) and ki2/δ at e = 0, the
 HGO with ε = √(2δ), hi1 = ki1, hi2 = 2 ki2 and the same Lη.
 """
@@ -33,21 +33,24 @@ import control as ct
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..blocks.estimators import extended_gains, is_extended, observer_estimator
+from ..blocks.estimators import is_extended, observer_estimator
 from ..blocks.plant import PLANT_INPUTS, wmr_plant
 from ..blocks.sensors import sensor
+from ..registry import ESTIMATORS
 from ..scenarios import get_scenario
 from ..systems.wmr import WMRModel, WMRParameters
-from .loops import HGO_EQUIVALENTS, equivalent_hgo, linearize, sta_equivalent_hgo
+from .loops import equivalent_hgo, linearize
 
 __all__ = ["hgo_error_matrix", "analytic_hgo_poles", "hgo_pole_check", "eps_sweep",
-           "match_poles", "velocity_error_bound", "sta_equivalent_hgo", "equivalent_hgo",
-           "HGO_EQUIVALENTS", "REST_POSE", "DEFAULT_EPS_SWEEP"]
+           "match_poles", "velocity_error_bound", "equivalent_hgo", "REST_POSE",
+           "DEFAULT_EPS_SWEEP", "DISTURBANCE_FREQUENCY"]
 
 #: Where the composite is linearized: a pose with ξ2,1 ≠ 0, so the one
 #: triangular coupling is really present. Any pose at rest gives the same poles.
 REST_POSE = (0.4, -0.3, 0.7)
 DEFAULT_EPS_SWEEP = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
+#: The frequency of the scenarios' disturbance τd = 5 sin 3t [rad/s].
+DISTURBANCE_FREQUENCY = 3.0
 
 
 def _normal_form_block(p0, model) -> ct.NonlinearIOSystem:
@@ -147,8 +150,9 @@ def hgo_pole_check(gains: Mapping[str, float] | None, p0: WMRParameters | None =
     gains : mapping or None
         HGO (or extended-HGO) gains: the analytic poles, and the block
         linearized unless ``block`` is given. With ``block``, the gains of
-        the HGO the block is equivalent to near e = 0 (the STA's:
-        :func:`sta_equivalent_hgo`), or None to report the computed poles
+        the HGO the block is equivalent to near e = 0 (its entry's
+        ``linear.equivalent``; the STA's: ``sta_equivalent_hgo``), or None to
+        report the computed poles
         alone (``analytic`` and ``max_relative_error`` then None).
     p0, pose
         As :func:`hgo_error_matrix`.
@@ -203,7 +207,8 @@ def eps_sweep(gains: Mapping[str, float], eps_values: Sequence[float] = DEFAULT_
 
 def velocity_error_bound(scenario: str = "circle", eps: float | None = None,
                          amplitude: float = 5.0, nominal: WMRParameters | None = None,
-                         estimator: str = "hgo", frequency: float = 3.0) -> float:
+                         estimator: str = "hgo",
+                         frequency: float = DISTURBANCE_FREQUENCY) -> float:
     r"""Predicted steady amplitude of |v − v̂| under τd.
 
     The HGO integrates the nominal model ξ̂̇2,2 = ᾱ + Γ̄0 + β̄0 τ. In closed
@@ -219,6 +224,10 @@ def velocity_error_bound(scenario: str = "circle", eps: float | None = None,
         |v - \hat v|_{EHGO} \approx \varepsilon^2 \frac{a_{21}}{a_{23}} \omega_d
         2 P_{4,0} |\tau_d|.
 
+    Each observer's formula is its registry entry's
+    (:attr:`~nhcontrol.registry.TradeoffForm.bias`), with its default
+    gains for the scenario at ``eps``.
+
     Parameters
     ----------
     scenario : str
@@ -228,16 +237,18 @@ def velocity_error_bound(scenario: str = "circle", eps: float | None = None,
     amplitude, frequency : float
         Of τd = amplitude · sin(frequency · t) on both wheels [N m, rad/s].
     nominal : WMRParameters, optional
-    estimator : {"hgo", "ehgo"}
-        The paper's HGO (linear in ε) or the extended HGO (quadratic in ε).
+    estimator : str
+        A registered estimator with a trade-off form: the paper's HGO
+        (linear in ε), the extended HGO (quadratic in ε), …
     """
+    from ..spec import resolve
     sc = get_scenario(scenario)
     eps = sc.eps if eps is None else eps
-    _, _, h21, h22 = sc.observer
+    entry = ESTIMATORS[estimator]
+    if entry.tradeoff is None or entry.gains is None:
+        raise ValueError(f"estimator must be one with a velocity-bias formula (a trade-off "
+                         f"form): {', '.join(n for n, e in ESTIMATORS.items() if e.tradeoff)}; "
+                         f"got {estimator!r}")
     d = 2 * (nominal or WMRParameters()).P4 * amplitude
-    if estimator == "hgo":
-        return eps * h21 / h22 * d
-    if estimator == "ehgo":
-        a1, _, a3 = extended_gains(h21, h22)
-        return eps**2 * a1 / a3 * frequency * d
-    raise ValueError(f"estimator must be 'hgo' or 'ehgo', got {estimator!r}")
+    gains = entry.tradeoff.gains(entry.gains(resolve(scenario).kind, None), eps)
+    return entry.tradeoff.bias(gains, eps, d, frequency)

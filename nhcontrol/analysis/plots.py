@@ -10,6 +10,7 @@ import control as ct
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ..registry import ESTIMATORS
 from .margins import frequency_grid
 
 __all__ = ["plot_hgo_poles", "plot_closed_loop_poles", "plot_bode", "plot_nyquist",
@@ -102,8 +103,8 @@ def plot_bode(loops: dict, brk: str, channels, omega=None):
     omega = np.logspace(-3, 5, 1500) if omega is None else omega
     systems, labels = [], []
     present = dict.fromkeys(k[0] for k in loops)
-    for est in [*(e for e in ("state", "hgo", "ehgo") if e in present),
-                *(e for e in present if e not in ("state", "hgo", "ehgo"))]:
+    order = list(ESTIMATORS)  # the registry's order: state feedback, then the observers
+    for est in sorted(present, key=lambda e: order.index(e) if e in order else len(order)):
         for ch in channels:
             if (est, brk, ch) in loops:
                 systems.append(loops[(est, brk, ch)])

@@ -15,11 +15,11 @@ import control as ct
 import numpy as np
 
 from .loops import (BREAKS, AnalysisConfig, analysis_loop, close_loop, linearize,
-                    operating_point, rescaled_loop)
+                    operating_point, reference_observer, rescaled_loop)
 from .digital import delay_margins, sample_time_margins
 from .margins import (frequency_grid, gain_margin_check, is_hurwitz, mimo_disk_margin,
                       nyquist_count, siso_margins, stable_gain_interval)
-from .observer import DEFAULT_EPS_SWEEP, HGO_EQUIVALENTS, hgo_pole_check
+from .observer import DEFAULT_EPS_SWEEP, hgo_pole_check
 from .posture import heading_analysis, heading_loop
 from .tradeoff import TradeoffResult, plot_tradeoff, tradeoff_csv, tradeoff_sweep
 
@@ -159,10 +159,11 @@ def _summary(margins: dict) -> dict:
 def _eps_margin_sweep(cfg: AnalysisConfig, eps_values, omega) -> list[dict]:
     """Closed-loop Hurwitz and torque-break margins of the observer loop versus ε.
 
-    The observer is ``cfg``'s (the HGO when ``cfg`` is state feedback).
+    The observer is ``cfg``'s (:func:`~nhcontrol.analysis.loops.reference_observer`
+    when ``cfg`` is state feedback).
     """
     rows = []
-    observer = "hgo" if cfg.estimator == "state" else cfg.estimator
+    observer = cfg.observer_name
     for eps in eps_values:
         c = replace(cfg, estimator=observer, eps=float(eps))
         sec, x_op = closed_loop_poles(c)
@@ -222,15 +223,15 @@ def observer_section(cfg: AnalysisConfig, eps_values: Sequence[float]) -> dict:
         return {**check(cfg), "eps_sweep": [{"eps": e, **c, "scaled_poles": e * c["poles"][1:]}
                                             for e, c in sweep]}
 
-    rule = HGO_EQUIVALENTS.get(cfg.estimator)
+    linear = cfg.entry.linear
     section = {**check(cfg), "observer_gains": cfg.observer_gains,
-               "equivalence": None if rule is None else
-               {"hgo": cfg.hgo_gains, "rule": rule[1],
+               "equivalence": None if linear is None else
+               {"hgo": cfg.hgo_gains, "rule": linear.rule,
                 "linearized": f"the {cfg.estimator!r} block itself (analytic poles: the "
                               f"equivalent HGO's)"}}
-    if rule is None:
+    if linear is None:
         section["analytic_skipped"] = (f"no HGO equivalent of the {cfg.estimator!r} observer "
-                                       f"is known (observer.HGO_EQUIVALENTS)")
+                                       f"is known (its registry entry has no linear form)")
     if cfg.sweeps_eps:
         section["eps_sweep"] = [{"eps": float(e), **check(replace(cfg, eps=float(e)))}
                                 for e in eps_values]
@@ -311,7 +312,8 @@ def _linear_analysis(cfg: AnalysisConfig, eps_values: Sequence[float],
                          for brk in BREAKS}
     report["delay_margin"] = delay_margins(cfg, x_op, omega)
     report["max_sample_time"] = sample_time_margins(cfg, x_op)
-    other = replace(cfg, estimator="hgo") if cfg.estimator == "state" else cfg.state_feedback()
+    other = (replace(cfg, estimator=reference_observer()) if cfg.estimator == "state"
+             else cfg.state_feedback())
     o_section, o_x = closed_loop_poles(other)
     report["comparison"] = {cfg.estimator: _summary(report["margins"]),
                             f"{other.estimator}_closed_loop_poles": o_section["poles"],
@@ -324,7 +326,7 @@ def _linear_analysis(cfg: AnalysisConfig, eps_values: Sequence[float],
 
 def other_ok(report: dict, est: str) -> bool:
     """Both loops Hurwitz, so both have margins to plot side by side."""
-    other = "hgo" if est == "state" else "state"
+    other = reference_observer() if est == "state" else "state"
     return bool(report.get("comparison", {}).get(f"{other}_hurwitz"))
 
 
@@ -354,7 +356,7 @@ def write_analysis(analysis: Analysis, out, rs=None) -> list:
         figs["bode_heading.png"] = lambda: plots.plot_bode(analysis.loops, "aux", ["u1"])
         figs["nyquist_heading.png"] = lambda: plots.plot_nyquist(analysis.loops, "aux", ["u1"], est)
     else:
-        other = "hgo" if est == "state" else "state"
+        other = reference_observer() if est == "state" else "state"
         figs["closed_loop_poles.png"] = lambda: plots.plot_closed_loop_poles(
             r["closed_loop"], r.get("comparison", {}).get(f"{other}_closed_loop_poles", []),
             other)
@@ -365,7 +367,8 @@ def write_analysis(analysis: Analysis, out, rs=None) -> list:
                 analysis.loops, b, c, est)
         if r.get("eps_sweep"):
             figs["margins_vs_eps.png"] = lambda: plots.plot_margins_vs_eps(
-                r["eps_sweep"], r["comparison"]["state"], est if est != "state" else "hgo")
+                r["eps_sweep"], r["comparison"]["state"],
+                est if est != "state" else reference_observer())
     if analysis.tradeoff is not None:
         for ref in analysis.tradeoff.settings["references"]:
             figs[f"tradeoff_{ref}.png"] = lambda ref=ref: plot_tradeoff(analysis.tradeoff, ref)

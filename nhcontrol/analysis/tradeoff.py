@@ -19,7 +19,7 @@ steady tracking error
     σ (σ = 0 too, so the grid's rows differ by the noise only).
 ε of the super-twisting observer
     It has no ε; near e = 0 it is the HGO with ε = √(2δ), h1 = k1,
-    h2 = 2 k2 (:func:`~nhcontrol.analysis.loops.sta_equivalent_hgo`), so its
+    h2 = 2 k2 (:func:`~nhcontrol.blocks.estimators.sta.sta_equivalent_hgo`), so its
     ε axis sets δ = ε²/2 (its default δ = 1e-4 is ε = 0.0141).
 diverged
     A run that stops with :class:`~nhcontrol.exceptions.SimulationError`:
@@ -37,10 +37,11 @@ import numpy as np
 
 from ..exceptions import SimulationError
 from ..metrics import metrics
+from ..registry import ESTIMATORS
 from ..spec import DEFAULT_SAMPLE_TIME, resolve
-from .observer import velocity_error_bound
+from .observer import DISTURBANCE_FREQUENCY
 
-__all__ = ["TRADEOFF_EPS", "TRADEOFF_NOISE", "TRADEOFF_ESTIMATORS", "TRADEOFF_REFERENCES",
+__all__ = ["TRADEOFF_EPS", "TRADEOFF_NOISE", "tradeoff_estimators", "TRADEOFF_REFERENCES",
            "TradeoffResult", "observer_chains", "chain_matrices", "discretize", "steady_covariance",
            "velocity_noise_std", "white_noise_velocity_std", "velocity_bias",
            "predicted_velocity_rms", "predicted_best_eps", "best_eps", "run_point",
@@ -50,10 +51,24 @@ __all__ = ["TRADEOFF_EPS", "TRADEOFF_NOISE", "TRADEOFF_ESTIMATORS", "TRADEOFF_RE
 TRADEOFF_EPS = tuple(float(f"{1e-3 * 10 ** (k / 5):.3g}") for k in range(10))
 #: Pose-noise σ grid [m and rad]: 0, 0.03, 0.1, 0.3, 1, 3 mm.
 TRADEOFF_NOISE = (0.0, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3)
-TRADEOFF_ESTIMATORS = ("hgo", "ehgo", "sta")
 TRADEOFF_REFERENCES = ("circle", "posture")
 #: η where the steady noise gain is taken: the circle's ηr = 1, the posture's goal 0.
 _STEADY_ETA = {"circle": 1.0, "posture": 0.0}
+
+
+def tradeoff_estimators() -> tuple[str, ...]:
+    """The registered estimators the trade-off sweeps: those with a trade-off form
+    (:attr:`~nhcontrol.registry.EstimatorEntry.tradeoff`: the HGO, the extended HGO, the
+    super-twisting observer, …), in the registry's order."""
+    return tuple(n for n, e in ESTIMATORS.items() if e.tradeoff is not None)
+
+
+def _form(estimator: str):
+    form = ESTIMATORS[estimator].tradeoff
+    if form is None:
+        raise ValueError(f"the {estimator!r} estimator has no trade-off form; the trade-off "
+                         f"takes {', '.join(tradeoff_estimators())}")
+    return form
 
 
 # ---------------------------------------------------------------------------
@@ -61,12 +76,11 @@ _STEADY_ETA = {"circle": 1.0, "posture": 0.0}
 
 @lru_cache(maxsize=4096)
 def _observer_spec(reference: str, estimator: str, eps: float):
-    """The loop spec of the observer at ε (the STA's δ = ε²/2) and its gains."""
-    if estimator == "sta":
-        spec = resolve(reference, estimator="sta")
-        return spec, {**spec.estimator_gains, "delta": 0.5 * eps**2}
-    spec = resolve(reference, estimator=estimator, eps=eps)
-    return spec, spec.estimator_gains
+    """The loop spec of the observer at ε (its trade-off form's settings) and its gains."""
+    form = _form(estimator)
+    given = {k: v for k, v in form.settings(eps).items() if k != "params"}
+    spec = resolve(reference, estimator=estimator, **given)
+    return spec, form.gains(spec.estimator_gains, eps)
 
 
 def observer_chains(reference: str, estimator: str, eps: float) -> list[np.ndarray]:
@@ -76,12 +90,7 @@ def observer_chains(reference: str, estimator: str, eps: float) -> list[np.ndarr
     equivalent HGO's, (ki1/ε, 2 ki2/ε²) with ε = √(2δ).
     """
     _, g = _observer_spec(reference, estimator, eps)
-    if estimator == "sta":
-        raw = [(g["k11"], 2 * g["k12"]), (g["k21"], 2 * g["k22"])]
-    else:
-        letter = "a" if estimator == "ehgo" else "h"
-        order = 3 if estimator == "ehgo" else 2
-        raw = [[g[f"{letter}{i}{j}"] for j in range(1, order + 1)] for i in (1, 2)]
+    raw = _form(estimator).chains(g)
     return [np.array([c / eps ** (j + 1) for j, c in enumerate(ch)]) for ch in raw]
 
 
@@ -208,13 +217,8 @@ def velocity_bias(reference: str, estimator: str, eps: float) -> float:
     when d ≥ k22.
     """
     spec, g = _observer_spec(reference, estimator, eps)
-    if estimator in ("hgo", "ehgo"):
-        return velocity_error_bound(reference, eps, amplitude=spec.disturbance,
-                                    nominal=spec.nominal, estimator=estimator)
-    ratio = 2 * spec.nominal.P4 * spec.disturbance / g["k22"]
-    if ratio >= 1.0:
-        return math.inf
-    return g["k21"] * math.sqrt(-0.5 * g["delta"] * math.log1p(-ratio**2))
+    d = 2 * spec.nominal.P4 * spec.disturbance
+    return _form(estimator).bias(g, eps, d, DISTURBANCE_FREQUENCY)
 
 
 def predicted_velocity_rms(reference: str, estimator: str, eps: float, sigma: float,
@@ -268,10 +272,9 @@ def best_eps(eps, errors) -> dict:
 
 
 def _observer_settings(estimator: str, eps: float) -> dict:
-    """``simulate`` keywords that set the observer's ε (the STA's δ = ε²/2)."""
-    if estimator == "sta":
-        return {"params": {"sta_delta": 0.5 * eps**2}}
-    return {"eps": eps}
+    """``simulate`` keywords that set the observer's ε (its trade-off form's; the STA's
+    δ = ε²/2)."""
+    return dict(_form(estimator).settings(eps))
 
 
 def run_point(reference: str, estimator: str, eps: float, noise: float, seed: int = 0,
@@ -384,7 +387,7 @@ _DEFINITION = ("steady_error: RMS position error over the last `window` of each 
                "a diverged run has diverged = true and null errors")
 
 
-def tradeoff_sweep(references=TRADEOFF_REFERENCES, estimators=TRADEOFF_ESTIMATORS,
+def tradeoff_sweep(references=TRADEOFF_REFERENCES, estimators=None,
                    eps=TRADEOFF_EPS, noise=TRADEOFF_NOISE, t_final: float | None = None,
                    seed: int = 0, window: float = 0.5,
                    sample_time: float = DEFAULT_SAMPLE_TIME,
@@ -395,7 +398,8 @@ def tradeoff_sweep(references=TRADEOFF_REFERENCES, estimators=TRADEOFF_ESTIMATOR
     Parameters
     ----------
     references, estimators : sequence of str
-        ``circle``/``posture``; ``hgo``, ``ehgo``, ``sta``.
+        ``circle``/``posture``; estimators with a trade-off form (default
+        :func:`tradeoff_estimators`: ``hgo``, ``ehgo``, ``sta``).
     eps, noise : sequence of float
         The grid (default :data:`TRADEOFF_EPS`, :data:`TRADEOFF_NOISE` [m and rad]).
     t_final : float, optional
@@ -420,8 +424,9 @@ def tradeoff_sweep(references=TRADEOFF_REFERENCES, estimators=TRADEOFF_ESTIMATOR
     eps, noise = _grid("eps", eps, positive=True), _grid("noise", noise, positive=False)
     if not 0.0 < window < 1.0:
         raise ValueError(f"window must lie in (0, 1), got {window!r}")
+    estimators = tradeoff_estimators() if estimators is None else estimators
     for name, values, known in (("reference", references, TRADEOFF_REFERENCES),
-                                ("estimator", estimators, TRADEOFF_ESTIMATORS)):
+                                ("estimator", estimators, tradeoff_estimators())):
         bad = [v for v in values if v not in known]
         if bad or not values:
             raise ValueError(f"trade-off {name}s must be among {', '.join(known)}, "
@@ -457,9 +462,6 @@ def _grid(name: str, values, positive: bool) -> list[float]:
 
 # ---------------------------------------------------------------------------
 # Figures
-
-_NAMES = {"hgo": "HGO", "ehgo": "extended HGO", "sta": "super-twisting (ε = √(2δ))"}
-
 
 def plot_tradeoff(result: TradeoffResult, reference: str):
     """The chart of one reference: a panel per observer.
@@ -501,7 +503,7 @@ def plot_tradeoff(result: TradeoffResult, reference: str):
             ax.plot(*zip(*pts), "o-", color="w", mec="k", label="best ε, measured")
         ax.plot([b["predicted_eps"] for b in mine], rows, "k^--", label="best ε, theory")
         ax.set(xscale="log", xlabel="ε", ylabel="pose noise σ [mm]",
-               title=f"{reference}: {_NAMES[est]}")
+               title=f"{reference}: {_form(est).label or est}")
         _eps_ticks(ax, eps)
         ax.set_yticks(rows, [f"{1e3 * v:g}" for v in noise])
         ax.legend(fontsize=7, loc="upper left")

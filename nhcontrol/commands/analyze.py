@@ -7,7 +7,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from ..analysis import AnalysisConfig, analyze, write_analysis
-from ..analysis.loops import HGO_FAMILY, analysis_estimators
+from ..analysis.loops import analysis_estimators, reference_observer
 from ..analysis.observer import DEFAULT_EPS_SWEEP
 from ..analysis.report import analysis_files
 from ..io import result_set
@@ -57,11 +57,16 @@ def _estimator_help() -> str:
 
 
 def _observer_help() -> str:
-    names = {"state, hgo": "h11, h12, h21, h22, eps1, eps2, L_eta"}
+    groups: dict = {}  # gain names -> the estimators that take them
     for n, e in ESTIMATORS.items():
-        if n in HGO_FAMILY[:2] or e.discrete or not e.measures or e.gains is None:
+        if e.discrete or not e.measures or e.gains is None:
             continue
-        names[n] = ", ".join(e.gains("tracking", None))
+        groups.setdefault(", ".join(e.gains("tracking", None)), []).append(n)
+    try:
+        reported = reference_observer()  # state feedback reports it: its gains
+    except ValueError:
+        reported = None
+    names = {", ".join((["state"] if reported in ns else []) + ns): g for g, ns in groups.items()}
     listed = "; ".join(f"{n}: {g}" for n, g in names.items())
     return f"override an observer gain ({listed}); repeatable"
 
