@@ -32,6 +32,10 @@ Each entry carries its block factory, its defaults (the ones the scenarios
 use), its gain validation (the blocks apply it to ``params=`` overrides
 too), its command-line name and help, and, through its blocks
 (:mod:`nhcontrol.blocks.compiled`), its compiled kernels for the fast path.
+An estimator's entry carries all its forms too: its discrete-time forms,
+its linear equivalent for the analysis (:class:`LinearForm`), its
+trade-off chains (:class:`TradeoffForm`) and what it needs of the system,
+so outside its own module nothing tests its name.
 """
 
 from __future__ import annotations
