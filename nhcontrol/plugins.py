@@ -122,7 +122,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
         A continuous block with compiled kernels (``sys.kernels.rhs``) also
         gets ``rk4`` and ``euler`` after them
         (:data:`~nhcontrol.blocks.estimators.discrete.GENERIC_FORMS`), unless
-        named here. Each form is built once at 1 ms when registered.
+        named here. Each form given here is built once at 1 ms when registered.
     linear : LinearForm, optional
         Its linear equivalent for :mod:`nhcontrol.analysis`.
     tradeoff : TradeoffForm, optional
@@ -154,7 +154,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
             full = {**own, **{k: f for k, f in GENERIC_FORMS.items() if k not in own}}
             if list(full) != list(own):
                 done[0] = ESTIMATORS.register(changed(entry, forms=full), replace=True)
-        for method in done[0].forms:
+        for method in own:  # the generic forms step the kernel checked above: trusted
             try:
                 sys = discretize(block, 1e-3, method, forms=done[0].forms, label=repr(name))
             except (KernelError, RegistryError):
