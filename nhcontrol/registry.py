@@ -206,7 +206,8 @@ class EstimatorEntry:
 
 
 #: What an estimator may need (:attr:`EstimatorEntry.needs`), and what that means.
-ESTIMATOR_NEEDS = {"wheels": "wheel encoders (a system with wheels)"}
+ESTIMATOR_NEEDS = {"wheels": "wheel encoders (a system with wheels)",
+                   "wmr_dynamics": "the WMR's five-state model and its Jacobian"}
 
 
 @dataclass(frozen=True)
@@ -258,6 +259,14 @@ class SystemEntry:
         ``normal_from_state(x, p)``, ``linearizing_torque(u, z, p)`` and
         ``pose_state(pose)``, as :class:`~nhcontrol.systems.wmr.WMRModel` and
         :class:`~nhcontrol.blocks.generic.DerivedModel`. None: not analysable.
+        Its ``primitives()``, if any, replace the WMR's normal-form kernel in
+        every block (:mod:`nhcontrol.systems.model`).
+    provides : tuple of str
+        What the system offers beyond its normal form, against an entry's
+        ``needs``: ``"wheels"`` (wheel speeds ``omega_r, omega_l`` and the
+        geometry ``r, L``: odometry), ``"wmr_dynamics"`` (the WMR's
+        five-state model: the EKF). A loop that needs what the system lacks
+        is refused when it is resolved, naming what is missing.
     """
 
     name: str
@@ -268,6 +277,7 @@ class SystemEntry:
     ofb_tau_max: float | None = None
     help: str = ""
     model: Callable[[], Any] | None = None
+    provides: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

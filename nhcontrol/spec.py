@@ -136,6 +136,13 @@ class LoopSpec:
         plant's own, since every other block sees the plant through its outputs."""
         return true.to_params("plant_")
 
+    @property
+    def model(self):
+        """The system's model (``SystemEntry.model()``), whose normal-form primitive the
+        blocks call (:mod:`nhcontrol.systems.model`); None where the system has none."""
+        make = self.system.model
+        return make() if make is not None else None
+
     def settings(self) -> dict:
         """A JSON-able record of every setting (what ``summary.json`` stores)."""
         gains = getattr(self.gains, "to_params", None)
@@ -277,9 +284,14 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
     kind = "posture" if path.is_posture else "tracking"
     for what, entry in (("controller", ctrl), ("estimator", est)):
         own = [n for k, n in sys_entry.blocks if k == what]
-        if own and entry.name not in own:  # the WMR's closed forms would be wrong there
+        if own and entry.name not in own:  # the system replaces the registered blocks
             raise ValueError(f"the {sys_entry.name!r} system has no {entry.name!r} {what}; "
                              f"it has: {', '.join(own)}")
+        missing = [n for n in getattr(entry, "needs", ()) if n not in sys_entry.provides]
+        if missing:
+            raise ValueError(f"the {entry.name!r} {what} needs {' and '.join(missing)}, which "
+                             f"the {sys_entry.name!r} system does not provide (it provides: "
+                             f"{', '.join(sys_entry.provides) or 'only its normal form'})")
 
     nominal = _nominal(sys_entry, nominal)
     if hasattr(uncertainty, "array"):  # the true parameters themselves

@@ -475,7 +475,7 @@ def analysis_loop(cfg: AnalysisConfig, brk: str | None = None,
                    linearizing_layer(gains, cfg.nominal, point_in, model=cfg.model)]
     else:
         own = cfg.own_block("controller", "bsmc", gains=gains, nominal=cfg.nominal)
-        blocks.append(own or bsmc_controller(gains, cfg.nominal))
+        blocks.append(own or bsmc_controller(gains, cfg.nominal, model=cfg.model))
     if brk:
         inputs, outputs = [w_names[k] for k in channels], [y_names[k] for k in channels]
     else:

@@ -59,6 +59,7 @@ import numpy as np
 
 from ..kernel import kernel, wrap_angle
 from ..registry import CONTROLLERS, ControllerEntry
+from ..systems.model import bind_kernels, nominal_of
 from ..systems.wmr import WMRParameters, linearizing_torque
 from .bsmc import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, POSTURE_GAINS, TRACKING_GAINS, BSMCGains, clip_torque, coerce_gains,
                    controller_check, controller_params, estimate_to_normal, position_chain)
@@ -258,7 +259,7 @@ def backstepping_output(t, x, u, p):
 
 def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
                             nominal: WMRParameters | None = None,
-                            name: str = "controller") -> ct.NonlinearIOSystem:
+                            name: str = "controller", model=None) -> ct.NonlinearIOSystem:
     """The integral backstepping controller as a ``NonlinearIOSystem``.
 
     Parameters
@@ -270,6 +271,13 @@ def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
         (``BSMCGains(delta=0.01)``). Becomes params ``ibs_k1`` …
     nominal : WMRParameters, optional
         The nominal model (params ``ctrl_r`` …).
+    name : str
+        Block name.
+    model : optional
+        The system's model (``SystemEntry.model()``), whose normal-form
+        primitive the kernels call (:mod:`nhcontrol.systems.model`);
+        default the WMR's closed forms. ``nominal`` is then that system's
+        parameters.
 
     Returns
     -------
@@ -280,11 +288,13 @@ def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
         are the last-step errors here, not sliding variables).
     """
     gains = _backstepping_gains(TRACKING_GAINS if gains is None else gains)
-    params = controller_params(gains, BS_PREFIX, nominal or WMRParameters())
-    kernels = BlockKernels(out=backstepping_output, rhs=backstepping_rhs, params=tuple(params))
+    nominal = nominal or nominal_of(model)
+    params = controller_params(gains, BS_PREFIX, nominal)
+    kernels = bind_kernels(BlockKernels(out=backstepping_output, rhs=backstepping_rhs,
+                                        params=tuple(params)), model)
     sys = compiled_block(kernels, inputs=CONTROLLER_INPUTS, outputs=CONTROLLER_OUTPUTS,
                          states=BS_STATES, params=params,
-                         validate=controller_check(BacksteppingGains), name=name)
+                         validate=controller_check(BacksteppingGains, nominal), name=name)
     sys.initial_state = np.zeros(len(BS_STATES))
     return sys
 
@@ -300,7 +310,8 @@ def _backstepping_gains(gains) -> BacksteppingGains:
 
 
 CONTROLLERS.register(ControllerEntry(
-    "backstepping", build=lambda spec: backstepping_controller(spec.gains, spec.nominal),
+    "backstepping", build=lambda spec: backstepping_controller(spec.gains, spec.nominal,
+                                                               model=spec.model),
     gains=lambda kind: BacksteppingGains.from_bsmc(
         POSTURE_GAINS if kind == "posture" else TRACKING_GAINS),
     coerce=_backstepping_gains,

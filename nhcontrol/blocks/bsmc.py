@@ -59,6 +59,7 @@ import numpy as np
 from ..exceptions import ConditionWarning
 from ..kernel import kernel, wrap_angle
 from ..registry import CONTROLLERS, ControllerEntry
+from ..systems.model import bind_kernels, nominal_of, parameter_check
 from ..systems.wmr import WMRParameters, decoupling_torque, pose_coordinates
 from .compiled import BlockKernels, compiled_block
 from .references import REF_SIGNALS
@@ -287,8 +288,8 @@ def clip_torque(tau, tmax):
 def bsmc_torque(est, ref, g, p0):
     """Core of :func:`bsmc_law`: ``(τr, τl, terms)``, the torques saturated at ``g[10]``."""
     terms = bsmc_values(est, ref, g)
-    eta, _, w, xi21, xi22 = estimate_coordinates(est)
-    tr, tl = decoupling_torque(terms[8], terms[9], eta, w, xi21, xi22, p0)
+    eta, th, w, xi21, xi22 = estimate_coordinates(est)
+    tr, tl = decoupling_torque(terms[8], terms[9], eta, th, w, xi21, xi22, p0)
     return clip(tr, g[10]), clip(tl, g[10]), terms
 
 
@@ -320,17 +321,19 @@ def controller_params(gains, prefix: str, nominal: WMRParameters) -> dict[str, f
     return {**gains.to_params(prefix), **nominal.to_params("ctrl_")}
 
 
-def controller_check(gains_class):
-    """Override check of a controller's kernel vector: the gains class, then the model."""
+def controller_check(gains_class, nominal):
+    """Override check of a controller's kernel vector: the gains class, then the nominal
+    model's own class."""
     n = len(fields(gains_class))
+    nominal_check = parameter_check(nominal)
 
     def check(p):
-        return np.concatenate([gains_class(*p[:n]).array, WMRParameters(*p[n:]).array])
+        return np.concatenate([gains_class(*p[:n]).array, nominal_check(p[n:])])
     return check
 
 
 def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | None = None,
-                    name: str = "controller") -> ct.NonlinearIOSystem:
+                    name: str = "controller", model=None) -> ct.NonlinearIOSystem:
     """The BSMC as a static ``NonlinearIOSystem``.
 
     Parameters
@@ -341,6 +344,13 @@ def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | Non
         Becomes params ``bsmc_k1`` …
     nominal : WMRParameters, optional
         The nominal model the controller believes in (params ``ctrl_r`` …).
+    name : str
+        Block name.
+    model : optional
+        The system's model (``SystemEntry.model()``), whose normal-form
+        primitive the kernels call (:mod:`nhcontrol.systems.model`);
+        default the WMR's closed forms. ``nominal`` is then that system's
+        parameters.
 
     Returns
     -------
@@ -350,10 +360,12 @@ def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | Non
         c1_margin``; its compiled form is ``sys.kernels`` (:func:`bsmc_output`).
     """
     gains = gains or TRACKING_GAINS
-    params = controller_params(gains, "bsmc_", nominal or WMRParameters())
-    kernels = BlockKernels(out=bsmc_output_tuple, params=tuple(params))
+    nominal = nominal or nominal_of(model)
+    params = controller_params(gains, "bsmc_", nominal)
+    kernels = bind_kernels(BlockKernels(out=bsmc_output_tuple, params=tuple(params)), model)
     return compiled_block(kernels, inputs=CONTROLLER_INPUTS, outputs=CONTROLLER_OUTPUTS,
-                          params=params, validate=controller_check(BSMCGains), name=name)
+                          params=params, validate=controller_check(BSMCGains, nominal),
+                          name=name)
 
 
 # --- conditions C1–C3 -----------------------------------------------------------
@@ -426,7 +438,7 @@ def _bsmc_gains(gains):
 
 
 CONTROLLERS.register(ControllerEntry(
-    "bsmc", build=lambda spec: bsmc_controller(spec.gains, spec.nominal),
+    "bsmc", build=lambda spec: bsmc_controller(spec.gains, spec.nominal, model=spec.model),
     gains=lambda kind: POSTURE_GAINS if kind == "posture" else TRACKING_GAINS,
     coerce=_bsmc_gains, check=check_bsmc_conditions,
     help="the paper's backstepping sliding-mode controller"))

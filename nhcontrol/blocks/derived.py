@@ -25,7 +25,7 @@ import numpy as np
 
 from ..checks import number
 from ..exceptions import ParameterError
-from ..registry import ESTIMATORS, SYSTEMS, SystemEntry
+from ..registry import SYSTEMS, SystemEntry
 
 __all__ = ["DerivedParameters", "derived_system"]
 
@@ -74,11 +74,6 @@ class DerivedParameters:
         return {f"{prefix}{n}": float(v) for n, v in zip(self.names, self.values)}
 
 
-def _generic_state(spec):
-    # the pass-through of every system: its plant outputs v and omega
-    return ESTIMATORS["state"].build(spec)
-
-
 def derived_system(name: str, describe: Callable, help: str = "",
                    ofb_tau_max: float | None = None) -> SystemEntry:
     """A system entry for the description ``describe()`` (a NonholonomicSystem).
@@ -100,19 +95,8 @@ def derived_system(name: str, describe: Callable, help: str = "",
         from .generic import derived_plant
         return derived_plant(model().system, true.array)
 
-    def bsmc(spec):
-        from .generic import derived_bsmc_controller
-        return derived_bsmc_controller(model(), spec.gains, spec.nominal.array)
-
-    def hgo(spec):
-        from .generic import derived_hgo_estimator
-        return derived_hgo_estimator(model(), **spec.estimator_gains, p0=spec.nominal.array,
-                                     xhat0=spec.xhat0)
-
     return SystemEntry(name, plant=plant, nominal=nominal,
                        initial_state=lambda pose, true: model().pose_state(pose),
-                       blocks={("controller", "bsmc"): bsmc, ("estimator", "state"): _generic_state,
-                               ("estimator", "hgo"): hgo},
                        ofb_tau_max=ofb_tau_max, help=help, model=model)
 
 

@@ -46,7 +46,7 @@ from ..exceptions import KernelError, ParameterError
 from ..kernel import kernel
 
 from ..systems.nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
-from ..systems.wmr import WMRParameters
+from ..systems.wmr import WMRParameters, nf_coefficients as wmr_nf_coefficients
 from .bsmc import (ESTIMATE_SIGNALS, GAIN_NAMES, BSMCGains, bsmc_terms, clip_torque,
                    estimate_to_normal)
 from .compiled import BlockKernels, compiled_block
@@ -405,6 +405,24 @@ class DerivedModel:
                                                       ("p", list(system.params))],
                                      [system.qdot_expr]))
         return self._compiled
+
+    def primitives(self) -> dict:
+        """What this model substitutes in the blocks' kernels (:mod:`nhcontrol.systems.model`):
+        the WMR's :func:`~nhcontrol.systems.wmr.nf_coefficients` by the derived terms."""
+        if "coefficients" not in self.compiled():
+            terms = self.compiled()["terms"]
+
+            @kernel_inline
+            def coefficients(eta, th, w, xi21, xi22, p):
+                tm = terms(np.array((eta, th, w, xi21, xi22)), p)
+                return tm[0], tm[1], tm[2], tm[3], tm[4], tm[5], tm[6], tm[7]
+            self._compiled["coefficients"] = coefficients
+        return {wmr_nf_coefficients: self._compiled["coefficients"]}
+
+    def parameters(self):
+        """The system's nominal parameters (a :class:`~nhcontrol.blocks.derived.DerivedParameters`)."""
+        from .derived import DerivedParameters
+        return DerivedParameters(tuple(map(str, self.system.params)), tuple(self.system.nominal))
 
     # --- coordinates -----------------------------------------------------
 

@@ -83,4 +83,5 @@ def wmr_plant(params: WMRParameters | None = None, name: str = "plant") -> ct.No
 SYSTEMS.register(SystemEntry(
     "wmr", plant=wmr_plant, nominal=WMRParameters,
     initial_state=lambda pose, true: WMRModel().pose_state(pose),  # at rest
-    model=WMRModel, help="the paper's differential-drive (2,0) wheeled mobile robot"))
+    model=WMRModel, provides=("wheels", "wmr_dynamics"),
+    help="the paper's differential-drive (2,0) wheeled mobile robot"))

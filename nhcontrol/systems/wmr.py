@@ -244,8 +244,13 @@ def normal_form_inverse(z, p):
 
 
 @kernel
-def nf_coefficients(eta, w, xi21, xi22, p):
-    """Core of :func:`nf_terms`: ``(ᾱ0, ᾱ1, Γ̄0, Γ̄1, β̄00, β̄01, β̄10, β̄11)``."""
+def nf_coefficients(eta, th, w, xi21, xi22, p):
+    """Core of :func:`nf_terms`: ``(ᾱ0, ᾱ1, Γ̄0, Γ̄1, β̄00, β̄01, β̄10, β̄11)``.
+
+    The model primitive every normal-form block calls: another system of the
+    class brings its own, with this signature (:mod:`nhcontrol.systems.model`).
+    The WMR's terms do not depend on the heading ``th``.
+    """
     r, m, L, d, inertia = p[0], p[1], p[2], p[3], p[4]
     p3 = L / (r * inertia)
     p4 = 1.0 / (r * m)
@@ -262,7 +267,7 @@ def nf_terms(z, p):
     ξ̇i,2 = ᾱi + Γ̄i + β̄i (τ − τd). ᾱ does not depend on the parameters;
     Γ̄ and β̄ do (pass nominal ``p`` for Γ̄0, β̄0).
     """
-    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(z[0], z[2], z[3], z[4], p)
+    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(z[0], z[1], z[2], z[3], z[4], p)
     beta = np.empty((2, 2))
     beta[0, 0], beta[0, 1], beta[1, 0], beta[1, 1] = b00, b01, b10, b11
     return np.array((a0, a1)), np.array((g0, g1)), beta
@@ -271,7 +276,7 @@ def nf_terms(z, p):
 @kernel
 def nf_derivative(z, tr, tl, p):
     """Core of :func:`nf_rhs`: ż as a 5-tuple, ``tr, tl`` the net torques τ − τd."""
-    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(z[0], z[2], z[3], z[4], p)
+    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(z[0], z[1], z[2], z[3], z[4], p)
     return (z[2] * z[3], z[2], a0 + g0 + b00 * tr + b01 * tl, z[4],
             a1 + g1 + b10 * tr + b11 * tl)
 
@@ -283,9 +288,9 @@ def nf_rhs(z, tau, taud, p):
 
 
 @kernel
-def decoupling_torque(u1, u2, eta, w, xi21, xi22, p0):
+def decoupling_torque(u1, u2, eta, th, w, xi21, xi22, p0):
     """Core of :func:`linearizing_torque`: ``(τr, τl)`` at the normal-form state."""
-    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(eta, w, xi21, xi22, p0)
+    a0, a1, g0, g1, b00, b01, b10, b11 = nf_coefficients(eta, th, w, xi21, xi22, p0)
     det = b00 * b11 - b01 * b10
     if abs(det) <= 1e-12:  # (NaN inputs pass through as NaN)
         raise ValueError("decoupling matrix beta_0 is singular: feedback linearization undefined")
@@ -301,7 +306,7 @@ def linearizing_torque(u, z, p0):
     Raises ``ValueError`` where β̄0 is singular (never for positive
     parameters: det β̄0 = 2 P3 P4).
     """
-    return np.array(decoupling_torque(u[0], u[1], z[0], z[2], z[3], z[4], p0))
+    return np.array(decoupling_torque(u[0], u[1], z[0], z[1], z[2], z[3], z[4], p0))
 
 
 def _float_arrays(*arrays):

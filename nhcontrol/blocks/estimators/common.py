@@ -14,7 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from ...kernel import kernel
-from ...systems.wmr import WMRParameters, nf_derivative, pose_coordinates, pose_from_normal
+from ...systems.model import bind_kernels, parameter_check
+from ...systems.wmr import nf_derivative, pose_coordinates, pose_from_normal
 from ..compiled import BlockKernels, compiled_block
 from ..signals import ESTIMATE_SIGNALS, MEAS_SIGNALS
 
@@ -139,24 +140,28 @@ def observer_output(t, x, u, p):
     return np.array(observer_output_tuple(t, x, u, p))
 
 
-def observer_block(block_rhs, validate, gain_names, prefix, states, gains, p0, z0, name):
+def observer_block(block_rhs, validate, gain_names, prefix, states, gains, p0, z0, name,
+                   model=None):
     """Block of a normal-form observer whose block kernel is ``block_rhs(t, x, u, p)``.
 
     Inputs :data:`ESTIMATOR_INPUTS`; the output reads the normal-form
     estimate, the first five states (:func:`observer_output`); params
-    ``<prefix><gain>`` then the nominal model ``<prefix>r … <prefix>I``
-    (``p`` in that order), overrides checked by ``validate(*gains)`` and
-    :class:`~nhcontrol.systems.wmr.WMRParameters`.
+    ``<prefix><gain>`` then the nominal model (``p0``'s parameters, the
+    WMR's ``<prefix>r … <prefix>I``; ``p`` in that order), overrides checked
+    by ``validate(*gains)`` and ``p0``'s own class. ``model``: the system
+    whose normal-form primitive the kernels call (:mod:`nhcontrol.systems.model`;
+    None: the WMR's).
     """
     ng = len(gain_names)
+    nominal_check = parameter_check(p0)
 
     def check(p):
-        return np.concatenate([validate(*p[:ng]), WMRParameters(*p[ng:]).array])
+        return np.concatenate([validate(*p[:ng]), nominal_check(p[ng:])])
 
     params = {prefix + k: float(v) for k, v in zip(gain_names, gains)}
     params |= p0.to_params(prefix)
-    kernels = BlockKernels(out=observer_output_tuple, rhs=block_rhs, feedthrough=False,
-                           params=tuple(params))
+    kernels = bind_kernels(BlockKernels(out=observer_output_tuple, rhs=block_rhs,
+                                        feedthrough=False, params=tuple(params)), model)
     sys = compiled_block(kernels, inputs=ESTIMATOR_INPUTS, outputs=ESTIMATE_SIGNALS,
                          states=states, params=params, validate=check, name=name)
     sys.initial_state = np.asarray(z0, float)

@@ -10,6 +10,7 @@ import numpy as np
 
 from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
+from ...systems.model import nominal_of
 from ...systems.wmr import WMRParameters, nf_derivative
 from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block,
                      validate_observer_gains)
@@ -142,7 +143,7 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
                    eps1: float = 0.01, eps2: float = 0.01, L_eta: float = 5.0, *,
                    p0: WMRParameters | None = None,
                    xhat0: Sequence[float] = XHAT0_TRACKING,
-                   name: str = "estimator") -> ct.NonlinearIOSystem:
+                   name: str = "estimator", model=None) -> ct.NonlinearIOSystem:
     """Extended high-gain observer (Khalil): the HGO plus a disturbance estimate per channel.
 
     The HGO's model misses σ = −β̄ τd + (parameter error) in ξ̇2, and its
@@ -167,6 +168,11 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
         Internal-observer gain Lη > 0.
     p0, xhat0, name
         As in :func:`hgo_estimator`; σ̂ starts at 0.
+    model : optional
+        The system's model (``SystemEntry.model()``), whose normal-form
+        primitive the kernels call (:mod:`nhcontrol.systems.model`);
+        default the WMR's closed forms. ``p0`` is then that system's
+        parameters.
 
     Returns
     -------
@@ -190,10 +196,10 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
     the disturbance itself once its velocity estimates are right.
     """
     gains = validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)
-    p0 = p0 or WMRParameters()
+    p0 = p0 or nominal_of(model)
     z0 = np.concatenate([hgo_initial_state(xhat0, p0), np.zeros(2)])
     return observer_block(ehgo_block_rhs_tuple, validate_ehgo_gains, EHGO_GAIN_NAMES, EHGO_PREFIX,
-                           EHGO_STATES, gains, p0, z0, name)
+                           EHGO_STATES, gains, p0, z0, name, model)
 
 
 # ------------------------------------------------------- discrete-time forms
@@ -265,7 +271,7 @@ EHGO_TRADEOFF = TradeoffForm(
 
 ESTIMATORS.register(EstimatorEntry(
     "ehgo", build=lambda spec: ehgo_estimator(**spec.estimator_gains, p0=spec.nominal,
-                                              xhat0=spec.xhat0),
+                                              xhat0=spec.xhat0, model=spec.model),
     gains=lambda kind, eps: extend_hgo_gains(hgo_gains(kind, eps)),
     validate=lambda g: validate_ehgo_gains(**g), uses_eps=True,
     forms=EHGO_FORMS, linear=EHGO_LINEAR, tradeoff=EHGO_TRADEOFF,

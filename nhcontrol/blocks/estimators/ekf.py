@@ -247,4 +247,5 @@ def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
 ESTIMATORS.register(EstimatorEntry(
     "ekf", build=lambda spec: ekf_estimator(spec.sample_time, p0=spec.nominal,
                                             xhat0=spec.xhat0, meas_std=max(spec.noise, 1e-3)),
-    discrete=True, help="extended Kalman filter (filterpy), sampled-data loop"))
+    discrete=True, needs=("wmr_dynamics",),
+    help="extended Kalman filter (filterpy), sampled-data loop"))

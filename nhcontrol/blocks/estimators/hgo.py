@@ -14,7 +14,8 @@ import numpy as np
 
 from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
-from ...systems.wmr import WMRParameters, nf_derivative, normal_form
+from ...systems.model import nominal_of
+from ...systems.wmr import WMRParameters, nf_derivative, pose_coordinates
 from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block, pose_guess,
                      validate_observer_gains)
 from .discrete import (discrete_block, discretize, explicit_form, explicit_update, zeroing,
@@ -128,18 +129,19 @@ def hgo_initial_state(xhat0: Sequence[float] = XHAT0_TRACKING,
         (default 0: the velocities are unknown). The paper uses
         x̂ = ŷ = 0 with θ̂ = 57° (tracking, :data:`XHAT0_TRACKING`) or 45°
         (posture, :data:`XHAT0_POSTURE`).
-    p0 : WMRParameters, optional
-        Nominal parameters (only r, L matter, and cancel for the result).
+    p0 : optional
+        Unused: the image depends on the pose and body speeds only (kept for
+        the callers that pass it).
 
     Returns
     -------
     ndarray (5,)
         ``[eta_hat, xi11_hat, xi12_hat, xi21_hat, xi22_hat]``.
     """
-    p = (p0 or WMRParameters()).array
     x, y, th, v, w = pose_guess(xhat0)
-    wr, wl = (v + p[2] * w) / p[0], (v - p[2] * w) / p[0]
-    return normal_form(np.array([x, y, th, wr, wl]), p)
+    eta, xi21 = pose_coordinates(x, y, th)
+    # T of Eq. 58 from the pose and body speeds: the same for every system of the class
+    return np.array((eta, th, w, xi21, v - w * eta))
 
 
 
@@ -147,7 +149,7 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
                   eps1: float = 0.01, eps2: float = 0.01, L_eta: float = 5.0, *,
                   p0: WMRParameters | None = None,
                   xhat0: Sequence[float] = XHAT0_TRACKING,
-                  name: str = "estimator") -> ct.NonlinearIOSystem:
+                  name: str = "estimator", model=None) -> ct.NonlinearIOSystem:
     """The paper's full-order high-gain observer (Eq. 72) as a block.
 
     Parameters
@@ -170,6 +172,11 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
         (python-control blocks carry no initial state of their own).
     name : str
         Block name.
+    model : optional
+        The system's model (``SystemEntry.model()``), whose normal-form
+        primitive the kernels call (:mod:`nhcontrol.systems.model`);
+        default the WMR's closed forms. ``p0`` is then that system's
+        parameters.
 
     Returns
     -------
@@ -193,9 +200,9 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
     initial error).
     """
     gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
-    p0 = p0 or WMRParameters()
+    p0 = p0 or nominal_of(model)
     return observer_block(hgo_block_rhs_tuple, validate_hgo_gains, HGO_GAIN_NAMES, HGO_PREFIX,
-                          HGO_STATES, gains, p0, hgo_initial_state(xhat0, p0), name)
+                          HGO_STATES, gains, p0, hgo_initial_state(xhat0, p0), name, model)
 
 
 def hgo_gains(kind: str = "tracking", eps: float | None = None) -> dict[str, float]:
@@ -297,7 +304,7 @@ HGO_TRADEOFF = TradeoffForm(
 
 ESTIMATORS.register(EstimatorEntry(
     "hgo", build=lambda spec: hgo_estimator(**spec.estimator_gains, p0=spec.nominal,
-                                            xhat0=spec.xhat0),
+                                            xhat0=spec.xhat0, model=spec.model),
     gains=hgo_gains, validate=lambda g: validate_hgo_gains(**g), uses_eps=True,
     forms=HGO_FORMS, linear=HGO_LINEAR, tradeoff=HGO_TRADEOFF,
     help="the paper's high-gain observer (Eq. 72)"))

@@ -21,6 +21,7 @@ import numpy as np
 
 from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
+from ...systems.model import nominal_of
 from ...systems.wmr import WMRParameters, nf_derivative
 from .common import XHAT0_TRACKING, finite, held_terms, measured_errors, observer_block
 from .discrete import discrete_block, discretize, explicit_form, explicit_update, zeroing
@@ -231,7 +232,7 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
                   delta: float = STA_TRACKING["delta"], L_eta: float = STA_TRACKING["L_eta"],
                   *, p0: WMRParameters | None = None,
                   xhat0: Sequence[float] = XHAT0_TRACKING,
-                  name: str = "estimator") -> ct.NonlinearIOSystem:
+                  name: str = "estimator", model=None) -> ct.NonlinearIOSystem:
     r"""Levant's super-twisting observer (Davila, Fridman and Levant 2005) as a block.
 
     The HGO's nominal model with, per channel, super-twisting output
@@ -265,6 +266,11 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
         initial state of their own).
     name : str
         Block name.
+    model : optional
+        The system's model (``SystemEntry.model()``), whose normal-form
+        primitive the kernels call (:mod:`nhcontrol.systems.model`);
+        default the WMR's closed forms. ``p0`` is then that system's
+        parameters.
 
     Returns
     -------
@@ -316,9 +322,9 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
     from a large initial error.
     """
     gains = validate_sta_gains(k11, k12, k21, k22, delta, L_eta)
-    p0 = p0 or WMRParameters()
+    p0 = p0 or nominal_of(model)
     return observer_block(sta_block_rhs, validate_sta_gains, STA_GAIN_NAMES, STA_PREFIX,
-                          STA_STATES, gains, p0, hgo_initial_state(xhat0, p0), name)
+                          STA_STATES, gains, p0, hgo_initial_state(xhat0, p0), name, model)
 
 
 # ------------------------------------------------------- discrete-time forms
@@ -454,7 +460,7 @@ STA_TRADEOFF = TradeoffForm(
 
 ESTIMATORS.register(EstimatorEntry(
     "sta", build=lambda spec: sta_estimator(**spec.estimator_gains, p0=spec.nominal,
-                                            xhat0=spec.xhat0),
+                                            xhat0=spec.xhat0, model=spec.model),
     gains=sta_gains, validate=lambda g: validate_sta_gains(**g),
     forms=STA_FORMS, linear=STA_LINEAR, tradeoff=STA_TRADEOFF,
     help="super-twisting sliding-mode observer (Davila, Fridman and Levant 2005)"))
