@@ -79,8 +79,9 @@ def test_derived_heading_poles_are_the_analytic_roots():
 
 
 def test_refusals_are_one_line():
-    with pytest.raises(ValueError, match="has no 'ehgo' estimator; it has: state, hgo"):
-        AnalysisConfig(estimator="ehgo", system="inertial_ddr")
+    with pytest.raises(ValueError, match="cannot take the 'odometry' estimator: it is "
+                                         "discrete-time .* it takes: state, hgo, ehgo, sta$"):
+        AnalysisConfig(estimator="odometry", system="inertial_ddr")
     with pytest.raises(ValueError, match="unknown system 'nope'"):
         AnalysisConfig(system="nope")
 

@@ -274,9 +274,10 @@ def _params(values):
     return DerivedParameters(tuple(map(str, inertial_ddr_description().params)), tuple(values))
 
 
-def test_a_derived_system_refuses_blocks_written_for_the_wmr():
-    with pytest.raises(ValueError, match="has no 'ehgo' estimator; it has: state, hgo"):
-        simulate("circle", system="inertial_ddr", estimator="ehgo")
+def test_a_derived_system_refuses_blocks_that_need_the_wmrs_own_model():
+    with pytest.raises(ValueError, match="the 'ekf' estimator needs wmr_dynamics, which the "
+                                         "'inertial_ddr' system does not provide"):
+        simulate("circle", system="inertial_ddr", estimator="ekf", sample_time=1e-3)
 
 
 def test_inertial_drive_tracks_the_circle_with_state_feedback(ddr):

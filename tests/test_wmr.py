@@ -94,7 +94,7 @@ def test_plant_block_signals_and_params():
     plant = wmr_plant()
     assert plant.state_labels == ["x", "y", "theta", "omega_r", "omega_l"]
     assert plant.input_labels == ["tau_r", "tau_l", "taud_r", "taud_l"]
-    assert plant.output_labels == plant.state_labels
+    assert plant.output_labels == [*plant.state_labels, "v", "omega"]  # its body speeds
     assert set(plant.params) == {"plant_r", "plant_m", "plant_L", "plant_d", "plant_I"}
     x, u = np.array([0.1, 0.2, 0.3, 1.0, 2.0]), np.array([1.0, -1.0, 0.5, 0.2])
     heavy = WMRParameters(m=8.0).array

@@ -44,15 +44,29 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from ..exceptions import KernelError, ParameterError
 from ..kernel import kernel
-
+from ..systems.model import DerivedParameters
 from ..systems.nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
-from ..systems.wmr import WMRParameters, nf_coefficients as wmr_nf_coefficients
-from .bsmc import (ESTIMATE_SIGNALS, GAIN_NAMES, BSMCGains, bsmc_terms, clip_torque,
-                   estimate_to_normal)
+from ..systems.wmr import WMRParameters
+from ..systems.wmr import nf_coefficients as wmr_nf_coefficients
+from .bsmc import (
+    ESTIMATE_SIGNALS,
+    GAIN_NAMES,
+    BSMCGains,
+    bsmc_terms,
+    clip_torque,
+    estimate_to_normal,
+)
 from .compiled import BlockKernels, compiled_block
-from .estimators import (ESTIMATOR_INPUTS, HGO_GAIN_NAMES, HGO_PREFIX, HGO_STATES,
-                         estimate_output, hgo_initial_state, hgo_injection,
-                         validate_hgo_gains)
+from .estimators import (
+    ESTIMATOR_INPUTS,
+    HGO_GAIN_NAMES,
+    HGO_PREFIX,
+    HGO_STATES,
+    estimate_output,
+    hgo_initial_state,
+    hgo_injection,
+    validate_hgo_gains,
+)
 from .plant import BODY_SPEEDS
 from .references import REF_SIGNALS
 
@@ -421,7 +435,6 @@ class DerivedModel:
 
     def parameters(self):
         """The system's nominal parameters (a :class:`~nhcontrol.blocks.derived.DerivedParameters`)."""
-        from .derived import DerivedParameters
         return DerivedParameters(tuple(map(str, self.system.params)), tuple(self.system.nominal))
 
     # --- coordinates -----------------------------------------------------

@@ -22,12 +22,17 @@ from __future__ import annotations
 
 import dataclasses
 import types
+from dataclasses import dataclass
 from typing import Mapping
 
+import numpy as np
 from numba import njit
 from numba.core.dispatcher import Dispatcher
 
-__all__ = ["rebind", "bind_kernels", "parameter_check", "nominal_of"]
+from ..checks import number
+from ..exceptions import ParameterError
+
+__all__ = ["rebind", "bind_kernels", "parameter_check", "nominal_of", "DerivedParameters"]
 
 _REBOUND: dict = {}
 
@@ -134,3 +139,47 @@ def nominal_of(model):
         return model.parameters()
     from .wmr import WMRParameters  # wmr.py's kernels import nothing of this module
     return WMRParameters()
+
+
+@dataclass(frozen=True)
+class DerivedParameters:
+    """The parameters of a derived system, with the methods the loop needs of them.
+
+    Attributes
+    ----------
+    names : tuple of str
+    values : tuple of float
+    """
+
+    names: tuple
+    values: tuple
+
+    def __post_init__(self):
+        for n, v in zip(self.names, self.values):
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"parameter {n} must be finite and >= 0, got {v!r}")
+
+    @property
+    def array(self) -> np.ndarray:
+        return np.array(self.values, dtype=float)
+
+    def scaled(self, factor: float) -> "DerivedParameters":
+        return DerivedParameters(self.names, tuple(float(v) * factor for v in self.values))
+
+    def with_values(self, values) -> "DerivedParameters":
+        """These parameters with some replaced by name; a ParameterError for an unknown one."""
+        unknown = [k for k in values if k not in self.names]
+        if unknown:
+            raise ParameterError(f"the system has no parameter(s) {unknown}; its parameters: "
+                                 f"{', '.join(self.names)}")
+        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v)) for n, v in
+                                                   zip(self.names, self.values)))
+
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> "DerivedParameters":
+        """Each value uniform within ±``uncertainty`` of these."""
+        draws = rng.uniform(1 - uncertainty, 1 + uncertainty, len(self.values))
+        return DerivedParameters(self.names, tuple(float(v) * d for v, d in
+                                                   zip(self.values, draws)))
+
+    def to_params(self, prefix: str) -> dict[str, float]:
+        return {f"{prefix}{n}": float(v) for n, v in zip(self.names, self.values)}
