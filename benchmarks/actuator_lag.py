@@ -53,8 +53,9 @@ def _signal(resp, name):
 
 def run(table, reference, estimator, T_ms, t_final=None, **settings) -> dict:
     """One run and its row; a diverged run is a row with its error as the status."""
+    actuator = settings.get("actuator") or ("dc_motor" if "robot" in settings else "ideal")
     row = dict(table=table, reference=reference, estimator=estimator, T_ms=T_ms,
-               actuator=settings.get("actuator") or ("dc_motor" if "robot" in settings else "ideal"))
+               actuator=actuator)
     start = time.perf_counter()
     try:
         resp = nhcontrol.simulate(reference, estimator=estimator, t_final=t_final, **settings)

@@ -76,10 +76,12 @@ def part_rhs(evals: int) -> dict:
         fl = fast.fast_loop(setup)
         x, prm, rhs = fl.x0.copy(), fl.prm, fl.module.module.rhs
         many(rhs, x, prm, 10)
-        fast_us = 1e6 * _cpu_median(lambda: many(rhs, x, prm, evals), 9) / evals
+        fast_us = 1e6 * _cpu_median(lambda rhs=rhs, x=x, prm=prm: many(rhs, x, prm, evals),
+                                    9) / evals
         u0 = np.zeros(0)
-        slow_us = 1e6 * _cpu_median(lambda: [setup.loop.dynamics(0.0, x, u0) for _ in range(200)],
-                                    5) / 200
+        slow_us = 1e6 * _cpu_median(
+            lambda setup=setup, x=x, u0=u0: [setup.loop.dynamics(0.0, x, u0) for _ in range(200)],
+            5) / 200
         out[est] = dict(fast_us=fast_us, slow_us=slow_us, nstates=int(x.size))
     return out
 
@@ -264,9 +266,10 @@ def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None
         f"{ms['simulate']:.1f} ms CPU, {ms['simulate_wall']:.1f} ms wall |",
         f"| of which `build` (python-control interconnect) | {ms['build']:.1f} ms |",
         f"| `run_loop(setup, method=\"fast\")` (a built loop) | {ms['run_loop']:.1f} ms |",
-        f"| `fast_loop(setup)` (compiled module cached per built loop) | {ms['fast_loop']:.2f} ms |",
-        f"| `integrate` ({', '.join(map(str, run['counts']))}: RHS, Jacobians, inversions, steps) | "
-        f"{ms['integrate']:.1f} ms |",
+        f"| `fast_loop(setup)` (compiled module cached per built loop) | "
+        f"{ms['fast_loop']:.2f} ms |",
+        f"| `integrate` ({', '.join(map(str, run['counts']))}: RHS, Jacobians, inversions, "
+        f"steps) | {ms['integrate']:.1f} ms |",
         f"| the same in one chunk; in chunks of 500 RHS (Ctrl-C granularity cost) | "
         f"{ms['integrate_one_chunk']:.1f} ms; {ms['integrate_chunks_of_500']:.1f} ms |",
         f"| `signals` at {int(T_FINAL / 0.01) + 1} samples | {ms['signals']:.1f} ms |",
@@ -286,7 +289,8 @@ def report(rhs: dict, run: dict, draws: dict, mcs: list[dict], cold: dict | None
             f"(**{sp['slow_wall'] / sp['fast_wall']:.0f}x**) |"]
     for name, d in draws.items():
         lines.append(f"| draw loop, {name}: wall per draw, 1 thread; 2 threads | "
-                     f"{1e3 * d['1']['wall_per_draw']:.1f} ms; {1e3 * d['2']['wall_per_draw']:.1f} ms |")
+                     f"{1e3 * d['1']['wall_per_draw']:.1f} ms; "
+                     f"{1e3 * d['2']['wall_per_draw']:.1f} ms |")
     for mc in mcs:
         lines.append(f"| `montecarlo`, {mc['n']} draws x {T_FINAL:g} s, {mc['workers']} | "
                      f"{mc['wall']:.1f} s wall, {1e3 * mc['wall'] / mc['n']:.1f} ms wall per draw, "

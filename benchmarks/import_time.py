@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/import_time.py              # 7 repetitions, table into benchmarks/import_time.md
+    python benchmarks/import_time.py   # 7 repetitions, table into benchmarks/import_time.md
     python benchmarks/import_time.py --repeat 3 --out /tmp/import_time.md
 
 Every measurement is a fresh interpreter (``sys.executable``, the environment
@@ -82,7 +82,8 @@ def table(times: dict[str, list[float]]) -> str:
         f"Fresh interpreters, medians of {len(next(iter(times.values())))} round-robin "
         f"repetitions; imports timed inside the child, commands as the wall time of the whole "
         f"child (`python -c pass`: the interpreter alone; `nhcontrol.simulate`: the first use "
-        f"of the API, which imports python-control and the blocks). Python {platform.python_version()}, {os.cpu_count()} cores "
+        f"of the API, which imports python-control and the blocks). "
+        f"Python {platform.python_version()}, {os.cpu_count()} cores "
         f"({platform.machine()}), shared; load average {load:.1f} at the end. Produced by "
         "`python benchmarks/import_time.py`.", "",
         "| measurement | median | range | runs |", "|---|---|---|---|", *rows, "",

@@ -153,14 +153,17 @@ def markdown(rows) -> str:
     head = (f"| reference | run | max error, last {STEADY_WINDOW:g} s [mm] | RMS [mm] | "
             "final heading error [mrad] | RMS v̂ − v [m/s] | RMS ω̂ − ω [rad/s] | "
             f"peak torque [N m] (stall {TB.motor.stall_torque:.2g}) | "
-            f"peak wheel speed [rad/s] (no-load {TB.motor.no_load_speed:.3g}) | status | wall [s] |")
+            f"peak wheel speed [rad/s] (no-load {TB.motor.no_load_speed:.3g}) | status | "
+            "wall [s] |")
     lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append("| " + " | ".join([
-            r["reference"], r["run"], _cell(r.get("max_error_m"), 1e3), _cell(r.get("rms_error_m"), 1e3),
+            r["reference"], r["run"], _cell(r.get("max_error_m"), 1e3),
+            _cell(r.get("rms_error_m"), 1e3),
             _cell(r.get("final_heading_error_rad"), 1e3), _cell(r.get("rms_v_error")),
             _cell(r.get("rms_omega_error")), _cell(r.get("peak_torque_Nm")),
-            _cell(r.get("peak_wheel_speed_rad_s")), r["status"], _cell(r["wall_s"], fmt="{:.1f}")]) + " |")
+            _cell(r.get("peak_wheel_speed_rad_s")), r["status"],
+            _cell(r["wall_s"], fmt="{:.1f}")]) + " |")
     lines += ["", "Commands:", ""]
     lines += [f"- {r['reference']}, {r['run']}: `{r['command']}`" for r in rows]
     return "\n".join(lines) + "\n"
@@ -174,7 +177,8 @@ def sweep_markdown(rows) -> str:
         mine = [r for r in rows if r["noise"] == noise]
         finals = [r.get("final_error_m", math.inf) for r in mine]
         lines.append(f"| {noise * 1e3:g} | {', '.join(_cell(f, 1e3) for f in finals)} | "
-                     f"{sum(f > LEFT_GOAL for f in finals)} of {len(finals)} | `{mine[0]['command']}` |")
+                     f"{sum(f > LEFT_GOAL for f in finals)} of {len(finals)} | "
+                     f"`{mine[0]['command']}` |")
     return "\n".join(lines) + "\n"
 
 
@@ -193,7 +197,8 @@ def delta_markdown(rows) -> str:
 
 
 def _progress(row):
-    print(f"{row['reference']:8s} {row['run']:40s} max {_cell(row.get('max_error_m'), 1e3):>8s} mm  "
+    print(f"{row['reference']:8s} {row['run']:40s} "
+          f"max {_cell(row.get('max_error_m'), 1e3):>8s} mm  "
           f"final {_cell(row.get('final_error_m'), 1e3):>8s} mm  {row['status'][:60]}  "
           f"{row['wall_s']:.1f} s", flush=True)
 
@@ -219,7 +224,8 @@ def main(argv=None):
         gains = replace(TB.gains("posture"), delta=TB.gains("posture").delta * scale)
         for noise in DELTA_NOISE:
             for seed in DELTA_SEEDS:
-                deltas.append({**run("posture", f"hgo, δ = {gains.delta:g}, σ = {noise:g}, seed {seed}",
+                label = f"hgo, δ = {gains.delta:g}, σ = {noise:g}, seed {seed}"
+                deltas.append({**run("posture", label,
                                      dict(estimator="hgo", noise=noise, seed=seed, gains=gains),
                                      t_final), "delta": gains.delta})
                 _progress(deltas[-1])
@@ -239,7 +245,8 @@ def main(argv=None):
         f"Command: `python benchmarks/robot_runs.py`. Sample time {TB.sample_time * 1e3:g} ms, "
         f"pose noise {TB.noise * 1e3:g} mm / {TB.noise * 1e3:g} mrad (seed 0), XL430-W250 motors; "
         f"errors over the last {STEADY_WINDOW:g} s of each run. Analysis: docs/robots.md.\n\n"
-        + markdown(rows) + "\n## The posture against the noise level (HGO)\n\n" + sweep_markdown(sweep)
+        + markdown(rows) + "\n## The posture against the noise level (HGO)\n\n"
+        + sweep_markdown(sweep)
         + "\n## The posture's δ against the noise (HGO)\n\n" + delta_markdown(deltas))
     print(f"wrote {args.out / 'robot_runs.md'} and robot_runs.csv")
 

@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/work_precision.py            # full: rtol 1e-3 ... 1e-10 (half decades), 5 repeats
+    python benchmarks/work_precision.py          # full: rtol 1e-3 ... 1e-10, half decades, 5 runs
     python benchmarks/work_precision.py --quick    # a smoke run (3 tolerances, 2 repeats)
     python benchmarks/work_precision.py --out DIR  # figure and CSV into DIR
 
@@ -47,9 +47,9 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -171,8 +171,8 @@ def solve_numbalsoda(p: Problem, rtol: float, atol: float) -> np.ndarray:
 
 def available_solvers() -> tuple[dict, list[str]]:
     """The solvers that can run here, and a note per one that cannot."""
-    solvers = {"fast": solve_fast, "fast, no max_step": _fast(np.inf), "LSODA": _scipy("LSODA"), "BDF": _scipy("BDF"),
-               "Radau": _scipy("Radau")}
+    solvers = {"fast": solve_fast, "fast, no max_step": _fast(np.inf), "LSODA": _scipy("LSODA"),
+               "BDF": _scipy("BDF"), "Radau": _scipy("Radau")}
     notes = []
     for name, module, solve, hint in (
             ("CVODE", "sksundae", solve_cvode, "pip install .[benchmark]"),

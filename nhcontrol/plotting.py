@@ -7,7 +7,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["plot_run", "signal", "finish_figure"]
+__all__ = ["plot_run", "signal", "finish_figure", "moving_average", "clip_view"]
 
 
 def signal(resp, name: str) -> np.ndarray:
@@ -22,6 +22,57 @@ def finish_figure(fig, axes, title):
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def moving_average(t, y, window: float) -> np.ndarray:
+    """Centred moving average of ``y`` over ``window`` seconds.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s], increasing and evenly spaced.
+    y : array_like
+        Samples, the same length as ``t``.
+    window : float
+        Width of the averaging window [s]; at least one sample.
+
+    Returns
+    -------
+    numpy.ndarray
+        The averaged samples, the same length as ``y`` (the window shrinks at the ends).
+    """
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    dt = (t[-1] - t[0]) / max(len(t) - 1, 1)
+    n = max(1, int(round(window / dt))) if dt > 0 else 1
+    csum = np.concatenate([[0.0], np.cumsum(y)])
+    lo = np.clip(np.arange(len(y)) - n // 2, 0, len(y))
+    hi = np.clip(np.arange(len(y)) + n - n // 2, 0, len(y))
+    return (csum[hi] - csum[lo]) / (hi - lo)
+
+
+def clip_view(ax, values, margin: float = 0.15):
+    """Set the y range of ``ax`` to the range of ``values`` (arrays), widened by ``margin``.
+
+    Curves beyond it (an observer's peaking) leave the view; the caller says so.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    values : list of array_like
+        The samples that must stay in view.
+    margin : float
+        Fraction of the range added above and below.
+
+    Returns
+    -------
+    tuple of float
+        The limits set.
+    """
+    lo = min(float(np.min(v)) for v in values)
+    hi = max(float(np.max(v)) for v in values)
+    pad = margin * (hi - lo) or 1.0
+    ax.set_ylim(lo - pad, hi + pad)
+    return lo - pad, hi + pad
 
 
 def _wrap(a):
@@ -46,12 +97,23 @@ def plot_run(resp, title: str | None = None):
     ax[1, 0].plot(t, signal(resp, "tau_l"), label=r"$\tau_l$")
     ax[1, 0].set(xlabel="t [s]", ylabel="N m", title="wheel torques")
     ax[1, 0].legend()
-    ax[1, 1].plot(t, signal(resp, "v"), label="v [m/s]")
-    ax[1, 1].plot(t, signal(resp, "omega"), label=r"$\omega$ [rad/s]")
+    v, w = signal(resp, "v"), signal(resp, "omega")
+    ax[1, 1].plot(t, v, label="v [m/s]")
+    ax[1, 1].plot(t, w, label=r"$\omega$ [rad/s]")
+    title = "velocities"
     if "v_hat" in resp.output_labels and resp.params.get("estimator") != "state":
-        ax[1, 1].plot(t, signal(resp, "v_hat"), "--", label=r"$\hat v$")
-        ax[1, 1].plot(t, signal(resp, "omega_hat"), "--", label=r"$\hat\omega$")
-    ax[1, 1].set(xlabel="t [s]", title="velocities")
+        v_hat, w_hat = signal(resp, "v_hat"), signal(resp, "omega_hat")
+        ax[1, 1].plot(t, v_hat, "--", label=r"$\hat v$ [m/s]")
+        ax[1, 1].plot(t, w_hat, "--", label=r"$\hat\omega$ [rad/s]")
+        # An observer's peaking (hundreds of m/s for milliseconds) would squash the
+        # panel: the view keeps the true velocities and says what it leaves out.
+        lo, hi = clip_view(ax[1, 1], [v, w])
+        out = (v_hat < lo) | (v_hat > hi) | (w_hat < lo) | (w_hat > hi)
+        if out.any():
+            peak = max(np.abs(v_hat).max(), np.abs(w_hat).max())
+            title = (f"velocities (estimates off scale until t = {t[out].max():.2g} s,\n"
+                     f"observer peaking to {peak:.3g})")
+    ax[1, 1].set(xlabel="t [s]", title=title)
     ax[1, 1].legend()
     for a in ax.flat:
         a.grid(True, alpha=0.3)

@@ -11,11 +11,23 @@ import pytest
 
 from nhcontrol.analysis import AnalysisConfig, analysis_loop, analyze, linearize, write_analysis
 from nhcontrol.analysis.frames import error_plant, reference_rate, reference_state
-from nhcontrol.analysis.loops import (aux_law, close_loop, linearizing_layer, operating_point,
-                                      rescaled_loop)
-from nhcontrol.analysis.margins import (_mu_2x2, _mu_upper, frequency_grid, is_hurwitz,
-                                        mimo_disk_margin, siso_loop, siso_margins,
-                                        stable_gain_interval)
+from nhcontrol.analysis.loops import (
+    aux_law,
+    close_loop,
+    linearizing_layer,
+    operating_point,
+    rescaled_loop,
+)
+from nhcontrol.analysis.margins import (
+    _mu_2x2,
+    _mu_upper,
+    frequency_grid,
+    is_hurwitz,
+    mimo_disk_margin,
+    siso_loop,
+    siso_margins,
+    stable_gain_interval,
+)
 from nhcontrol.analysis.observer import analytic_hgo_poles, eps_sweep, hgo_pole_check
 from nhcontrol.analysis.posture import heading_analysis
 from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller, c2_margin
@@ -224,7 +236,7 @@ def test_mu_closed_form_equals_the_scaled_minimum(rng):
     for _ in range(50):
         M = rng.normal(size=(2, 2)) + 1j * rng.normal(size=(2, 2))
 
-        def f(v):
+        def f(v, M=M):
             D = np.diag([math.exp(v), 1.0])
             return np.linalg.norm(D @ M @ np.linalg.inv(D), 2)
 

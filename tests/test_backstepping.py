@@ -5,15 +5,18 @@ import math
 import numpy as np
 import pytest
 
-from nhcontrol import WMRParameters
-from nhcontrol.blocks.backstepping import (BS_TERM_NAMES, BacksteppingGains,
-                                           backstepping_controller, backstepping_law,
-                                           backstepping_terms)
+from nhcontrol import SimulationError, WMRParameters, simulate
+from nhcontrol.blocks.backstepping import (
+    BS_TERM_NAMES,
+    BacksteppingGains,
+    backstepping_controller,
+    backstepping_law,
+    backstepping_terms,
+)
 from nhcontrol.blocks.bsmc import TERM_NAMES, BSMCGains, bsmc_terms
 from nhcontrol.blocks.references import circle, lemniscate
 from nhcontrol.metrics import position_error
 from nhcontrol.plotting import signal
-from nhcontrol import SimulationError, simulate
 from nhcontrol.systems.wmr import plant_rhs, wheel_to_body
 
 T = {name: k for k, name in enumerate(BS_TERM_NAMES)}

@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from nhcontrol import WMRParameters
-from nhcontrol.blocks.bsmc import (TERM_NAMES, BSMCGains, bsmc_controller, bsmc_law,
-                                   bsmc_terms, c2_margin, check_posture_conditions)
+from nhcontrol.blocks.bsmc import (
+    TERM_NAMES,
+    BSMCGains,
+    bsmc_controller,
+    bsmc_law,
+    bsmc_terms,
+    c2_margin,
+    check_posture_conditions,
+)
 from nhcontrol.blocks.references import circle, lemniscate
 from nhcontrol.systems.wmr import plant_rhs, wheel_to_body
 

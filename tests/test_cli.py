@@ -29,7 +29,8 @@ def test_simulate_writes_csv_json_png(tmp_path, capsys):
 @pytest.mark.parametrize("x0", [["--x0", "-3,2,-60"], ["--x0=-3,2,-60"]])
 def test_negative_values_as_a_user_types_them(tmp_path, x0):
     out = tmp_path / "neg"
-    assert main(["simulate", "--t-final", "1", *x0, "--uncertainty", "-0.1", "--out", str(out)]) == 0
+    assert main(["simulate", "--t-final", "1", *x0, "--uncertainty", "-0.1",
+                 "--out", str(out)]) == 0
     first = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)[0]
     np.testing.assert_allclose(first[1:4], [-3, 2, np.radians(-60)])
 
@@ -62,7 +63,7 @@ def test_failed_run_leaves_earlier_results_untouched(tmp_path):
     assert main(["simulate", "--t-final", "1", "--out", str(out)]) == 0
     before = (out / "trajectory.csv").read_bytes()
     assert main(["simulate", "--reference", "posture", "--estimator", "hgo", "--t-final", "2",
-                 "--tau-max", "inf", "--out", str(out)]) == 2  # diverges (HGO peaking, no torque bound)
+                 "--tau-max", "inf", "--out", str(out)]) == 2  # diverges: peaking, no bound
     assert (out / "trajectory.csv").read_bytes() == before
     assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [".nhcontrol.json"]
     assert [p.name for p in tmp_path.iterdir()] == ["keep"]  # no temporary sibling
@@ -70,6 +71,7 @@ def test_failed_run_leaves_earlier_results_untouched(tmp_path):
 
 def test_result_files_get_the_users_usual_permissions(tmp_path):
     import os
+
     from nhcontrol.io import write_json
     path = write_json({"a": 1}, tmp_path / "r.json")
     mask = os.umask(0)
@@ -97,7 +99,8 @@ def test_simulate_from_its_summary_reproduces_the_trajectory_byte_for_byte(tmp_p
     assert options["tau_max"] == 30 and options["method"] == "auto"
     assert {"rtol", "atol", "max_step", "bound", "dt", "system", "seed"} <= set(options)
     assert summary["settings"]["method"] == "fast"  # what auto ran
-    assert {"nhcontrol", "numpy", "scipy", "control", "numba"} <= set(summary["settings"]["versions"])
+    versions = set(summary["settings"]["versions"])
+    assert {"nhcontrol", "numpy", "scipy", "control", "numba"} <= versions
     assert json.loads((again / "summary.json").read_text())["run"] == summary["run"]
 
 
@@ -145,7 +148,8 @@ def test_sub_commands_share_option_names():
         assert "--out" in flags[name]
     for name in ("simulate", "montecarlo", "analyze"):
         assert {"--reference", "--estimator", "--uncertainty"} <= flags[name]
-    assert {"--seed", "--t-final", "--system", "--controller"} <= flags["simulate"] & flags["montecarlo"]
+    both = flags["simulate"] & flags["montecarlo"]
+    assert {"--seed", "--t-final", "--system", "--controller"} <= both
 
 
 def test_each_command_is_listed_with_its_own_help_line(capsys):

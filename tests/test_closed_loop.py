@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from nhcontrol import ConditionWarning, SimulationError, simulate
 from nhcontrol.blocks.bsmc import BSMCGains
 from nhcontrol.metrics import metrics, position_error
 from nhcontrol.plotting import signal
-from nhcontrol import ConditionWarning, SimulationError, simulate
 
 
 def window(resp, t0, t1=np.inf):

@@ -3,8 +3,15 @@
 import numpy as np
 import pytest
 
-from nhcontrol.paper.comparison import (RunSpec, comparison_runs, metrics_rows, posture_figure,
-                                  run_one, table_markdown, tracking_figure)
+from nhcontrol.paper.comparison import (
+    RunSpec,
+    comparison_runs,
+    metrics_rows,
+    posture_figure,
+    run_one,
+    table_markdown,
+    tracking_figure,
+)
 from nhcontrol.plotting import plt
 
 

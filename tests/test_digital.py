@@ -7,10 +7,18 @@ import numpy as np
 import pytest
 
 from nhcontrol.analysis import AnalysisConfig, analysis_loop, linearize, operating_point
-from nhcontrol.analysis.digital import (block_step, delay_margin, delay_margins,
-                                        delayed_loop_poles, delayed_response,
-                                        discrete_closed_loop, max_sample_time,
-                                        nonlinear_delay_check, sampled_run_check, split_loop)
+from nhcontrol.analysis.digital import (
+    block_step,
+    delay_margin,
+    delay_margins,
+    delayed_loop_poles,
+    delayed_response,
+    discrete_closed_loop,
+    max_sample_time,
+    nonlinear_delay_check,
+    sampled_run_check,
+    split_loop,
+)
 from nhcontrol.analysis.margins import frequency_grid
 from nhcontrol.analysis.observer import match_poles
 from nhcontrol.sampled import sampled

@@ -106,7 +106,8 @@ REST_U = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # measured pose at the origin
 
 
 def jacobians(fn, n, h=1e-8):
-    """Central differences of fn(x, u) at the rest origin: ∂/∂x and ∂/∂u (the 5 continuous inputs)."""
+    """Central differences of fn(x, u) at the rest origin: ∂/∂x and ∂/∂u (the 5 continuous
+    inputs)."""
     def col(i, which):
         x, u = np.zeros(n), REST_U.copy()
         (x if which == "x" else u)[i] += h
@@ -200,7 +201,8 @@ def euler_limit(lam):
 def rk4_limit(lam):
     """The Ts at which |R4(Ts λ)| first reaches 1 along the ray of each λ."""
     def crossing(l):
-        f = lambda ts: abs(AMPLIFICATION["rk4"](ts * l)) - 1
+        def f(ts):
+            return abs(AMPLIFICATION["rk4"](ts * l)) - 1
         hi = 1e-6
         while f(hi) < 0:
             hi *= 1.1
@@ -226,7 +228,8 @@ def test_hgo_euler_limit_is_h1_eps_over_h2_and_the_exact_step_has_none():
     eps = 0.0025
     limit = euler_limit(error_poles("hgo", eps))
     assert limit == pytest.approx(6 * eps / 11, rel=1e-12)
-    assert radius("hgo", "euler", 0.995 * limit, eps) < 1 < radius("hgo", "euler", 1.005 * limit, eps)
+    assert (radius("hgo", "euler", 0.995 * limit, eps) < 1
+            < radius("hgo", "euler", 1.005 * limit, eps))
     assert radius("hgo", "euler", 1e-3, eps) == pytest.approx(abs(0.6 + 0.4 * math.sqrt(2) * 1j),
                                                               rel=1e-6)
     assert radius("hgo", "zoh", 1e-3, eps) == pytest.approx(math.exp(-0.4), rel=1e-6)
@@ -239,7 +242,8 @@ def test_rk4_and_euler_limits_of_the_blocks_are_the_analytic_ones(kind):
     eps = 0.0025
     lam = error_poles(kind, eps)
     for method, limit in (("euler", euler_limit(lam)), ("rk4", rk4_limit(lam))):
-        assert radius(kind, method, 0.995 * limit, eps) < 1 < radius(kind, method, 1.005 * limit, eps)
+        assert (radius(kind, method, 0.995 * limit, eps) < 1
+                < radius(kind, method, 1.005 * limit, eps))
     recommended = METHODS[kind][0]
     assert radius(kind, recommended, 20 * rk4_limit(lam), eps) < 1
 
@@ -377,7 +381,8 @@ def test_registry_hook_builds_the_loops_discrete_estimator():
 def closed_loop_run(kind, method, Ts=1e-3, eps=0.0025, t_final=8.0, dropout=0.0, late=2.0):
     """The circle's loop sampled at Ts with the discrete observer swapped in (the pose
     sensor's meas_fresh wired to it; ``method="stale"``: the continuous observer stepped by
-    RK4, which reads the held last measurement through a dropout). Over the last ``late`` seconds: ``error``, max
+    RK4, which reads the held last measurement through a dropout). Over the last ``late``
+    seconds: ``error``, max
     position error [m]; ``layer``, max |si|/μi (< 1: settled inside the boundary layers);
     ``chatter``, max |Δτr| from sample to sample [N m]; inf when the run diverged."""
     from nhcontrol.blocks.sensors import pose_sensor
@@ -397,7 +402,7 @@ def closed_loop_run(kind, method, Ts=1e-3, eps=0.0025, t_final=8.0, dropout=0.0,
         warnings.simplefilter("ignore")
         try:
             resp = ct.input_output_response(loop, np.arange(round(t_final / Ts) + 1) * Ts, 0, x0)
-        except (RuntimeError, ValueError, OverflowError):  # NaN: python-control's static solve fails
+        except (RuntimeError, ValueError, OverflowError):  # NaN: the static solve fails
             return diverged
     sig = {k: v[-round(late / Ts):] for k, v in zip(resp.output_labels, resp.outputs)}
     if not all(np.all(np.isfinite(v)) for v in sig.values()):
@@ -439,6 +444,7 @@ def test_closed_loop_prediction_through_dropouts_needs_the_disturbance_estimate(
 def table():
     """The measured table of docs/estimators.md (observer alone, linearized loop, closed loop)."""
     from dataclasses import replace
+
     from nhcontrol.analysis.digital import max_sample_time, split_loop
     from nhcontrol.analysis.loops import AnalysisConfig, analysis_loop, operating_point
     print("largest stable Ts [ms]: observer alone (analytic) | linearized loop (analysis.digital)")
@@ -448,8 +454,10 @@ def table():
             cfg = AnalysisConfig("tracking", kind)
             cfg = replace(cfg, eps=eps) if eps else cfg
             parts = split_loop(cfg, operating_point(analysis_loop(cfg), cfg).states)
-            loop = {m: max_sample_time(parts, m)["max_sample_time"] for m in ("euler", "rk4", "zoh")}
-            print(f"{kind:5s} eps={eps}: euler {1e3 * euler_limit(lam):.3g} | {1e3 * loop['euler']:.3g};"
+            loop = {m: max_sample_time(parts, m)["max_sample_time"]
+                    for m in ("euler", "rk4", "zoh")}
+            print(f"{kind:5s} eps={eps}: euler {1e3 * euler_limit(lam):.3g} | "
+                  f"{1e3 * loop['euler']:.3g};"
                   f" rk4 {1e3 * rk4_limit(lam):.3g} | {1e3 * loop['rk4']:.3g};"
                   f" {METHODS[kind][0]} inf | {1e3 * loop['zoh']:.3g} (exact linearized)")
     print("closed loop, circle, eps = 0.0025, Ts = 1 ms, over 6-8 s: max position error [m], "

@@ -3,7 +3,6 @@
 import re
 from pathlib import Path
 
-
 from nhcontrol import ESTIMATORS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"

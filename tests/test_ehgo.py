@@ -1,17 +1,17 @@
-"""The extended high-gain observer: what it estimates, its poles, and what it buys in closed loop."""
+"""The extended high-gain observer: what it estimates, its poles, what it buys in closed loop."""
 
 import math
 
 import numpy as np
 import pytest
+from conftest import random_states
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import random_states
+from nhcontrol.analysis import velocity_error_bound
 from nhcontrol.analysis.observer import analytic_hgo_poles, eps_sweep, hgo_pole_check
 from nhcontrol.blocks import estimators as est
 from nhcontrol.metrics import metrics, position_error
-from nhcontrol.analysis import velocity_error_bound
 from nhcontrol.plotting import signal
 from nhcontrol.simulate import simulate
 from nhcontrol.systems import wmr
@@ -75,7 +75,8 @@ def test_block_equals_kernel_and_swaps_in_for_the_hgo(rng):
     for x in random_states(rng, 10):
         zh = np.concatenate([wmr.normal_form(x, P0), rng.normal(0, 5, 2)])
         u = np.concatenate([x[:3], rng.uniform(-5, 5, 2)])
-        np.testing.assert_array_equal(blk.dynamics(0, zh, u), est.ehgo_rhs(zh, u[:3], u[3:], gains, P0))
+        np.testing.assert_array_equal(blk.dynamics(0, zh, u),
+                                      est.ehgo_rhs(zh, u[:3], u[3:], gains, P0))
         np.testing.assert_array_equal(blk.output(0, zh, u), est.estimate_output(zh[:5], P0))
     g2 = gains.copy()
     g2[6] = 0.05

@@ -5,8 +5,8 @@ import math
 import control as ct
 import numpy as np
 import pytest
-
 from conftest import random_states
+
 from nhcontrol.blocks import estimators as est
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.blocks.sensors import NoiseSequence, sensor

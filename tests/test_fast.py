@@ -2,11 +2,10 @@
 
 import math
 
+import control as ct
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-
-import control as ct
 
 from nhcontrol import fast
 from nhcontrol.blocks.references import circle

@@ -11,23 +11,31 @@ import control as ct
 import numpy as np
 import pytest
 import sympy as sp
-
 from conftest import random_states
+
+from nhcontrol import DerivedParameters, simulate
 from nhcontrol.blocks import estimators as est
 from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller, estimate_to_normal
-from nhcontrol import DerivedParameters, simulate
-from nhcontrol.blocks.generic import (DerivedModel, derived_bsmc_controller,
-                                      derived_hgo_estimator, derived_plant,
-                                      derived_state_estimator)
+from nhcontrol.blocks.generic import (
+    DerivedModel,
+    derived_bsmc_controller,
+    derived_hgo_estimator,
+    derived_plant,
+    derived_state_estimator,
+)
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.blocks.references import circle
 from nhcontrol.metrics import position_error
 from nhcontrol.plotting import signal
 from nhcontrol.simulate import build
 from nhcontrol.systems import wmr
-from nhcontrol.systems.examples import (INERTIAL_DDR_NOMINAL, coriolis_matrix,
-                                        equivalent_wmr_parameters, inertial_ddr_description,
-                                        reduced_inertia)
+from nhcontrol.systems.examples import (
+    INERTIAL_DDR_NOMINAL,
+    coriolis_matrix,
+    equivalent_wmr_parameters,
+    inertial_ddr_description,
+    reduced_inertia,
+)
 from nhcontrol.systems.wmr import WMRParameters
 from nhcontrol.systems.wmr_symbolic import wmr_description
 

@@ -35,7 +35,6 @@ from nhcontrol import kernel
 from nhcontrol.fast.ahead import HELPER_ENV
 from nhcontrol.systems import wmr
 
-
 # --- in process: the numba internals the cache relies on ------------------------
 
 needs_cache = pytest.mark.skipif(not kernel.CACHE, reason="this checkout runs uncached "

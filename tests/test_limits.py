@@ -37,9 +37,10 @@ def test_cli_refuses_a_huge_horizon_in_one_line():
 
 
 def test_a_python_control_run_keeps_to_its_wall_budget():
+    import numpy as np
+
     from nhcontrol.exceptions import SimulationError
     from nhcontrol.simulate import run_loop
-    import numpy as np
     setup = build("circle", estimator="hgo")
     with pytest.raises(SimulationError, match=r"wall-time budget of 0.2 s spent at t = "):
         run_loop(setup, np.arange(0, 30.005, 0.01), method="LSODA", max_wall=0.2)
@@ -47,9 +48,10 @@ def test_a_python_control_run_keeps_to_its_wall_budget():
 
 def test_a_sampled_run_keeps_to_its_wall_budget():
     """The watch sits on python-control's per-sample call: this fails if that call moves."""
+    import numpy as np
+
     from nhcontrol.exceptions import SimulationError
     from nhcontrol.simulate import run_loop
-    import numpy as np
     setup = build("circle", estimator="hgo", sample_time=1e-3)
     with pytest.raises(SimulationError, match=r"wall-time budget of 0.3 s spent at t = [0-9.]+ s"):
         run_loop(setup, np.arange(0, 30.005, 0.01), method="LSODA", max_wall=0.3)

@@ -1,8 +1,8 @@
 """Monte Carlo: reproducible draws, any executor, files, clear errors."""
 
 import json
-import re
 import pickle
+import re
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
@@ -210,6 +210,7 @@ def test_the_table_has_the_same_columns_when_every_draw_fails(local):
     """A box just around the start (0.3, 0.7): every draw leaves it soon; the table
     (draws.csv's columns, in order) keeps its metric columns, and the figures still draw."""
     import matplotlib.pyplot as plt
+
     from nhcontrol.montecarlo import _figures
     res = montecarlo(3, seed=11, bound=0.701, **SHORT)
     assert list(res.table) == list(local.table)

@@ -8,8 +8,8 @@ only because of the WMR's structure.
 import numpy as np
 import pytest
 import sympy as sp
-
 from conftest import random_states
+
 from nhcontrol.systems.nonholonomic import NonholonomicSystem
 from nhcontrol.systems.wmr_symbolic import wmr_description
 
@@ -127,7 +127,7 @@ def test_reduced_model_solves_the_euler_lagrange_equation(rng, system_and_params
     for x in random_states(rng, 200):
         tau, taud = rng.uniform(-10, 10, 2), rng.uniform(-5, 5, 2)
         xdot = f(x, tau, taud, p)
-        qddot = time_derivative(lambda s: f(s, tau, taud, p)[:3], x, xdot)
+        qddot = time_derivative(lambda s, tau=tau, taud=taud: f(s, tau, taud, p)[:3], x, xdot)
         qdot = xdot[:3]
         M, B, S = el(x, p)
         V = numeric(system, system.V.subs(dict(zip(system.qdot, qdot))))(x, p)

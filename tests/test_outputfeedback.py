@@ -4,8 +4,8 @@
 import numpy as np
 import pytest
 
-from nhcontrol.metrics import metrics, position_error
 from nhcontrol.analysis import velocity_error_bound
+from nhcontrol.metrics import metrics, position_error
 from nhcontrol.plotting import signal
 from nhcontrol.simulate import simulate
 

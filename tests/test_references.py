@@ -5,9 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from nhcontrol.blocks.references import (REF_SIGNALS, circle, flat_reference, get_path,
-                                         lemniscate, path_from_callable, posture,
-                                         reference_generator)
+from nhcontrol.blocks.references import (
+    REF_SIGNALS,
+    circle,
+    flat_reference,
+    get_path,
+    lemniscate,
+    path_from_callable,
+    posture,
+    reference_generator,
+)
 
 I = {name: k for k, name in enumerate(REF_SIGNALS)}
 

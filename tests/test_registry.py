@@ -14,8 +14,16 @@ import pytest
 from numba import njit
 
 import nhcontrol
-from nhcontrol import (CONTROLLERS, ESTIMATORS, REFERENCES, BlockKernels, KernelError,
-                       ParameterError, RegistryError, compiled_block)
+from nhcontrol import (
+    CONTROLLERS,
+    ESTIMATORS,
+    REFERENCES,
+    BlockKernels,
+    KernelError,
+    ParameterError,
+    RegistryError,
+    compiled_block,
+)
 from nhcontrol.blocks.bsmc import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, bsmc_output
 from nhcontrol.blocks.estimators import ESTIMATE_SIGNALS, ESTIMATOR_INPUTS
 from nhcontrol.blocks.references import Path
@@ -222,8 +230,14 @@ def test_a_valid_override_runs_the_same_on_both_paths():
 
 
 def test_a_hand_wired_loop_gets_its_initial_state_from_its_blocks():
-    from nhcontrol.blocks import (bsmc_controller, disturbance_source, hgo_estimator,
-                                  reference_generator, sensor, wmr_plant)
+    from nhcontrol.blocks import (
+        bsmc_controller,
+        disturbance_source,
+        hgo_estimator,
+        reference_generator,
+        sensor,
+        wmr_plant,
+    )
     from nhcontrol.loop import closed_loop
 
     est = hgo_estimator(xhat0=(0.0, 0.0, 0.5))

@@ -1,4 +1,4 @@
-"""The TurtleBot3 Burger preset: its sourced numbers, its gains rule, its runs with the motor model."""
+"""The TurtleBot3 Burger preset: its sourced numbers, its gains rule, its runs with the motors."""
 
 import importlib.util
 import math
@@ -88,7 +88,8 @@ def test_output_feedback_recovers_state_feedback_with_the_motor():
     runs = {est: nhcontrol.simulate("circle", robot=BURGER, estimator=est, t_final=0.2,
                                     method="LSODA") for est in ("state", "hgo")}
     hgo = runs["hgo"]
-    miss = np.hypot(signal(hgo, "x_hat") - signal(hgo, "x"), signal(hgo, "y_hat") - signal(hgo, "y"))
+    miss = np.hypot(signal(hgo, "x_hat") - signal(hgo, "x"),
+                    signal(hgo, "y_hat") - signal(hgo, "y"))
     assert miss[-1] < miss[0] / 5
     gap = math.hypot(*(signal(hgo, n)[-1] - signal(runs["state"], n)[-1] for n in ("x", "y")))
     assert gap < 0.02
@@ -144,7 +145,8 @@ def test_every_estimator_tracks_the_sampled_noisy_circle():
 @pytest.mark.slow
 @pytest.mark.parametrize("estimator", ["hgo", "ehgo", "sta"])
 def test_the_recommended_discrete_form_is_the_continuous_observer_at_1ms(estimator):
-    """Table: the discrete forms within 20 % of the RK4-stepped continuous ones (STA 19.7 vs 23.2)."""
+    """Table: the discrete forms within 20 % of the RK4-stepped continuous ones (STA 19.7 vs
+    23.2)."""
     continuous = _row("circle", estimator=estimator)["max_error_m"]
     discrete = _row("circle", estimator=estimator, discretization="auto")["max_error_m"]
     assert discrete == pytest.approx(continuous, rel=0.2)
@@ -191,7 +193,8 @@ def test_a_wider_posture_damping_removes_the_drift():
     base = robot(BURGER).gains("posture")
 
     def row(scale, noise):
-        return _row("posture", estimator="hgo", noise=noise, gains=replace(base, delta=scale * base.delta))
+        return _row("posture", estimator="hgo", noise=noise,
+                    gains=replace(base, delta=scale * base.delta))
 
     assert row(10, 1e-3)["final_error_m"] > 1.0 > 0.05 > row(10, 1e-4)["final_error_m"]
     for noise in (1e-4, 1e-3):

@@ -28,7 +28,7 @@ def zoh_reference(rhs, x0, t, u):
     """The exact ZOH solution: solve_ivp (rtol 1e-12) over each held interval."""
     xs = [np.asarray(x0, dtype=float)]
     for k in range(len(t) - 1):
-        sol = solve_ivp(lambda s, x: rhs(s, x, u[:, k]), (t[k], t[k + 1]), xs[-1],
+        sol = solve_ivp(lambda s, x, k=k: rhs(s, x, u[:, k]), (t[k], t[k + 1]), xs[-1],
                         method="DOP853", rtol=1e-12, atol=1e-13)
         xs.append(sol.y[:, -1])
     return np.array(xs).T
@@ -127,7 +127,8 @@ def hgo_loop():
     hgo = est.hgo_estimator(**est.HGO_TRACKING)
     blocks = [wmr_plant(), sensor(), hgo]
     return hgo, blocks, ct.interconnect(
-        blocks, inplist=TORQUES, outlist=list(est.ESTIMATE_SIGNALS) + list(wmr_plant().output_labels))
+        blocks, inplist=TORQUES,
+        outlist=list(est.ESTIMATE_SIGNALS) + list(wmr_plant().output_labels))
 
 
 def rk4_amplification(z):

@@ -13,8 +13,15 @@ import pytest
 
 from nhcontrol.blocks.estimators import odometry_estimator
 from nhcontrol.blocks.estimators.discrete import form_of
-from nhcontrol.blocks.sensors import (ENCODER_OUTPUTS, NoiseSequence, dropout_table, encoders,
-                                      pose_sensor, sensor, wheel_angles)
+from nhcontrol.blocks.sensors import (
+    ENCODER_OUTPUTS,
+    NoiseSequence,
+    dropout_table,
+    encoders,
+    pose_sensor,
+    sensor,
+    wheel_angles,
+)
 from nhcontrol.exceptions import ParameterError, SimulationError
 from nhcontrol.loop import LOOP_OUTPUTS
 from nhcontrol.sampled import sampled

@@ -9,9 +9,9 @@ import math
 import control as ct
 import numpy as np
 import pytest
+from conftest import random_states
 from scipy.integrate import solve_ivp
 
-from conftest import random_states
 from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller
 from nhcontrol.blocks.disturbance import disturbance_source
 from nhcontrol.blocks.estimators import hgo as hgo_mod
@@ -191,12 +191,15 @@ def test_linearized_error_poles(gains):
 def test_default_poles_quoted_in_the_docstring():
     d = sta.STA_POSTURE["delta"]
     c2 = np.roots([1, sta.STA_POSTURE["k21"] / math.sqrt(2 * d), sta.STA_POSTURE["k22"] / d])
-    np.testing.assert_allclose(sorted(c2, key=np.imag), [-918.6 - 1567.2j, -918.6 + 1567.2j], atol=0.1)
+    np.testing.assert_allclose(sorted(c2, key=np.imag), [-918.6 - 1567.2j, -918.6 + 1567.2j],
+                               atol=0.1)
     d = sta.STA_TRACKING["delta"]
     c2 = np.roots([1, sta.STA_TRACKING["k21"] / math.sqrt(2 * d), sta.STA_TRACKING["k22"] / d])
     c1 = np.roots([1, sta.STA_TRACKING["k11"] / math.sqrt(2 * d), sta.STA_TRACKING["k12"] / d])
-    np.testing.assert_allclose(sorted(c2, key=np.imag), [-474.3 - 809.3j, -474.3 + 809.3j], atol=0.1)
-    np.testing.assert_allclose(sorted(c1, key=np.imag), [-118.6 - 202.3j, -118.6 + 202.3j], atol=0.1)
+    np.testing.assert_allclose(sorted(c2, key=np.imag), [-474.3 - 809.3j, -474.3 + 809.3j],
+                               atol=0.1)
+    np.testing.assert_allclose(sorted(c1, key=np.imag), [-118.6 - 202.3j, -118.6 + 202.3j],
+                               atol=0.1)
 
 
 # ---------------------------------------------------------------- the gain rule

@@ -11,10 +11,20 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import lfilter, ss2tf
 
-from nhcontrol.analysis.tradeoff import (best_eps, chain_matrices, discretize, observer_chains,
-                                         predicted_best_eps, predicted_velocity_rms, run_point,
-                                         steady_covariance, tradeoff_sweep, velocity_bias,
-                                         velocity_noise_std, white_noise_velocity_std)
+from nhcontrol.analysis.tradeoff import (
+    best_eps,
+    chain_matrices,
+    discretize,
+    observer_chains,
+    predicted_best_eps,
+    predicted_velocity_rms,
+    run_point,
+    steady_covariance,
+    tradeoff_sweep,
+    velocity_bias,
+    velocity_noise_std,
+    white_noise_velocity_std,
+)
 from nhcontrol.blocks.estimators.sta import STA_TRACKING, sta_smooth
 from nhcontrol.cli import main
 from nhcontrol.sampled import sampled

@@ -5,8 +5,8 @@ import math
 import control as ct
 import numpy as np
 import pytest
-
 from conftest import random_states
+
 from nhcontrol import WMRParameters, wmr_plant
 from nhcontrol.systems import wmr
 

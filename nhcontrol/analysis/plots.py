@@ -125,6 +125,7 @@ def plot_nyquist(loops: dict, brk: str, channels, estimator: str, omega=None):
         warnings.simplefilter("ignore")
         ct.nyquist_plot(systems, omega, ax=ax, label=[f"{ch} ({estimator})" for ch in channels],
                         unit_circle=True, title=f"Nyquist, loop broken at {brk}")
+    ax.set_title(f"Nyquist, loop broken at {brk}: L = −G ({estimator})")
     return fig
 
 

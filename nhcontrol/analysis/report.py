@@ -348,7 +348,7 @@ def write_analysis(analysis: Analysis, out, rs=None) -> list:
     out = Path(out)
     r, est = analysis.report, analysis.config.estimator
     name = "HGO" if analysis.config.hgo_family else est
-    figs = {"hgo_poles.png": lambda: plots.plot_hgo_poles(r["observer"], name)}
+    figs = {"hgo_poles.png": lambda n=name: plots.plot_hgo_poles(r["observer"], n)}
     if "heading" in r:
         figs["heading_poles.png"] = lambda: plots.plot_heading(r["heading"])
         figs["bode_heading.png"] = lambda: plots.plot_bode(analysis.loops, "aux", ["u1"])

@@ -37,13 +37,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from matplotlib.ticker import LogFormatterSciNotation
 
 from ..blocks.backstepping import BacksteppingGains
+from ..exceptions import SimulationError
 from ..io import save_figure, write_json, write_text
 from ..metrics import metrics
-from ..plotting import finish_figure, plt, signal
+from ..plotting import finish_figure, moving_average, plt, signal
 from ..scenarios import get_scenario
-from ..exceptions import SimulationError
 from ..simulate import simulate
 
 __all__ = ["RunSpec", "RunResult", "Comparison", "comparison_runs", "run_one",
@@ -59,8 +60,17 @@ NOISE_LEVELS = (1e-3, 1e-4)
 TRANSIENT = {"lemniscate": 10.0, "circle": 10.0, "posture": 5.0}
 #: Conditions of the table: (label, uncertainty, disturbance).
 CONDITIONS = (("nominal", 0.0, False), ("+20%", 0.2, True), ("-20%", -0.2, True))
-_STYLE = {"bsmc": dict(ls="--", color="C0", label="BSMC"),
-          "backstepping": dict(ls="-", color="C3", label="backstepping [1]")}
+#: The paper's convention, BSMC dashed and backstepping [1] solid. The two often overlap to
+#: the width of a line, so the backstepping is drawn first, wide and light, and the BSMC's
+#: thinner dashes lie on top of it.
+_STYLE = {"bsmc": dict(ls="--", color="C0", lw=1.3, zorder=3, label="BSMC"),
+          "backstepping": dict(ls="-", color="C3", lw=2.6, zorder=2, label="backstepping [1]")}
+_DRAW_ORDER = ("backstepping", "bsmc")
+_LIGHT = {"bsmc": 1.0, "backstepping": 0.55}  # alpha factor
+#: Width of the moving average of the noisy runs' torques [s] (Fig. 3 (d)).
+TORQUE_AVERAGE = 0.2
+#: Width of the windows of the error envelope in the inset of Figs. 2-3 (c) [s].
+ENVELOPE_WINDOW = 1.0
 _METRIC_KEYS = ("max_position_error", "rms_position_error", "convergence_time", "effort_abs",
                 "effort_sq", "chattering", "peak_torque")
 
@@ -246,7 +256,22 @@ def _label(run: RunResult) -> str:
 
 def _line(ax, run, x, y, **kw):
     style = {**_STYLE[run.spec.controller], "label": _label(run), **kw}
+    style["alpha"] = style.get("alpha", 1.0) * _LIGHT[run.spec.controller]
     ax.plot(x, y, **style)
+
+
+def _ordered(runs):
+    """The runs in drawing order (:data:`_DRAW_ORDER`): the BSMC's curves end on top."""
+    return sorted(runs.values(), key=lambda run: _DRAW_ORDER.index(run.spec.controller))
+
+
+def _envelope(t, e, window=ENVELOPE_WINDOW):
+    """Largest ``e`` in consecutive windows of ``window`` seconds: (window centres, maxima)."""
+    edges = np.arange(t[0], t[-1] + window, window)
+    k = np.searchsorted(t, edges)
+    pairs = [(a, b) for a, b in zip(k[:-1], k[1:]) if b > a]
+    return (np.array([0.5 * (t[a] + t[b - 1]) for a, b in pairs]),
+            np.array([e[a:b].max() for a, b in pairs]))
 
 
 def _errors(resp):
@@ -257,15 +282,29 @@ def _errors(resp):
 
 def _torques(ax, runs, title):
     """Both wheels' torques on a symmetric-log axis: the unsaturated backstepping
-    peaks are 10-10⁴ times the BSMC's, and a linear axis would hide one of them."""
-    for run in runs.values():
+    peaks are 10-10⁴ times the BSMC's, and a linear axis would hide one of them.
+
+    Under pose noise the torques chatter between the bounds every sample, which
+    draws a solid block: those runs show the :data:`TORQUE_AVERAGE` moving average on
+    a linear axis instead, and the title says so (the chattering itself is the
+    table's column)."""
+    noisy = any(run.spec.noise > 0 for run in runs.values())
+    for run in _ordered(runs):
         if run.resp is None:
             continue
+        t = run.resp.time
         for wheel, alpha in (("tau_r", 1.0), ("tau_l", 0.5)):
-            _line(ax, run, run.resp.time, signal(run.resp, wheel), alpha=alpha,
-                  label=f"{_label(run)} {wheel}")
-    ax.set_yscale("symlog", linthresh=10.0)
-    ax.set(xlabel="t [s]", ylabel="N m (symlog)", title=title)
+            tau = signal(run.resp, wheel)
+            if noisy:
+                tau = moving_average(t, tau, TORQUE_AVERAGE)
+            _line(ax, run, t, tau, alpha=alpha, label=f"{_label(run)} {wheel}")
+    if noisy:
+        ax.set(xlabel="t [s]", ylabel="N m",
+               title=f"{title}, {TORQUE_AVERAGE * 1e3:g} ms moving average\n"
+                     "(raw: chattering at the ±40 N m bound, see the table)")
+    else:
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set(xlabel="t [s]", ylabel="N m (symlog)", title=title)
     ax.legend(fontsize=7)
 
 
@@ -283,7 +322,7 @@ def tracking_figure(runs: dict[str, RunResult], title: str):
             ax[0, 1].plot(any_resp.time, signal(any_resp, f"{n}_ref"), "k:", lw=1)
         _frame(ax, any_resp)
     inset = ax[1, 0].inset_axes([0.45, 0.45, 0.52, 0.5])
-    for run in runs.values():
+    for run in _ordered(runs):
         resp = run.resp
         if resp is None:
             continue
@@ -296,9 +335,14 @@ def tracking_figure(runs: dict[str, RunResult], title: str):
         for err, comp, alpha in zip(_errors(resp), ("$x_e$", "$y_e$", r"$\theta_e$"), (1, .7, .4)):
             _line(ax[1, 0], run, t, err, alpha=alpha, label=f"{comp} {_label(run)}")
         late = t >= TRANSIENT[run.spec.reference]
-        _line(inset, run, t[late], np.hypot(*_errors(resp)[:2])[late], lw=0.8)
+        _line(inset, run, *_envelope(t[late], np.hypot(*_errors(resp)[:2])[late]),
+              lw=_STYLE[run.spec.controller]["lw"] * 0.8)
     inset.set_yscale("log")
-    inset.set_title("‖position error‖ after the transient [m]", fontsize=8)
+    # the envelopes span less than a decade: label a few minor ticks, not all of them
+    inset.yaxis.set_minor_formatter(LogFormatterSciNotation(labelOnlyBase=False,
+                                                            minor_thresholds=(1, 0.1)))
+    inset.set_title(f"max ‖position error‖ per {ENVELOPE_WINDOW:g} s after the transient [m]",
+                    fontsize=8)
     inset.tick_params(labelsize=7)
     inset.xaxis.set_major_locator(plt.MaxNLocator(5))
     ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="(a) path")
@@ -328,7 +372,7 @@ def posture_figure(runs: dict[str, RunResult], title: str):
     it is reported in the legend (the backstepping's is tens of metres).
     """
     fig, ax = plt.subplots(1, 3, figsize=(16, 5))
-    for run in runs.values():
+    for run in _ordered(runs):
         resp = run.resp
         if resp is None:
             continue

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.observer import velocity_error_bound
 from ..io import save_figure, write_json, write_text
 from ..metrics import metrics
-from ..plotting import finish_figure, plt, signal
-from ..analysis.observer import velocity_error_bound
+from ..plotting import clip_view, plt, signal
 from ..simulate import simulate
 
 __all__ = ["fig4", "fig6", "table2", "posture_table", "eps_scaling",
@@ -55,25 +55,69 @@ _STYLE = {"state": ("-", "SFB"), "hgo": ("--", "OFB (HGO)"), "ehgo": (":", "OFB 
 _COLOR = {"state": "C0", "hgo": "C1", "ehgo": "C2"}
 
 
-def _estimation_errors(ax, resp, names=("x", "y", "theta")):
-    t = resp.time
-    for n in names:
-        ax.plot(t, signal(resp, n) - signal(resp, f"{n}_hat"), label=rf"$e_{{{n}}}$")
-    ax.set(xlabel="t [s]", title="(d) estimation errors (OFB)")
-    ax.legend()
+def _layout(title):
+    """A 2 × 2 figure whose lower panels (c) and (d) are split in two, one unit each.
+
+    Returns the figure and the axes ``a, b, (c1, c2), (d1, d2)``.
+    """
+    fig = plt.figure(figsize=(11, 9), layout="constrained")
+    gs = fig.add_gridspec(2, 2)
+    a, b = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[0, 1])
+    split = []
+    for cell in (gs[1, 0], gs[1, 1]):
+        sub = cell.subgridspec(2, 1, hspace=0.0)
+        top = fig.add_subplot(sub[0])
+        bottom = fig.add_subplot(sub[1], sharex=top)
+        top.tick_params(labelbottom=False)
+        bottom.set_xlabel("t [s]")
+        split.append((top, bottom))
+    fig.suptitle(title)
+    return fig, a, b, split[0], split[1]
 
 
-def _velocities(ax, runs):
+def _finish(fig):
+    for ax in fig.axes:
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def _twin(ax, ylabel, curves, color):
+    """A right-hand axis for another unit, its label in the colour of its curves; one legend
+    for the curves of both axes. ``curves``: (t, samples, label)."""
+    twin = ax.twinx()
+    for t, y, label in curves:
+        twin.plot(t, y, color=color, lw=1.0, label=label)
+    twin.set_ylabel(ylabel, color=color)
+    twin.tick_params(axis="y", colors=color)
+    handles = ax.get_lines() + twin.get_lines()
+    ax.legend(handles=handles, labels=[h.get_label() for h in handles], fontsize="small",
+              loc="upper right", ncol=len(handles))
+    return twin
+
+
+def _velocities(axes, runs):
+    """(c): v [m/s] above, ω [rad/s] below, every run."""
+    ax_v, ax_w = axes
     for key, resp in runs.items():
         style, lab = _STYLE[key]
-        ax.plot(resp.time, signal(resp, "v"), style, label=f"v {lab}")
-        ax.plot(resp.time, signal(resp, "omega"), style, label=rf"$\omega$ {lab}")
-    ax.set(xlabel="t [s]", title="(c) linear [m/s] and angular [rad/s] velocity")
-    ax.legend(ncol=2, fontsize="small")
+        ax_v.plot(resp.time, signal(resp, "v"), style, color=_COLOR[key], label=lab)
+        ax_w.plot(resp.time, signal(resp, "omega"), style, color=_COLOR[key], label=lab)
+    ax_v.set(ylabel="v [m/s]", title="(c) linear and angular velocity")
+    ax_w.set(ylabel=r"$\omega$ [rad/s]")
+    ax_v.legend(fontsize="small")
 
 
 def _as_runs(sfb, ofb, ext):
     return {k: r for k, r in (("state", sfb), ("hgo", ofb), ("ehgo", ext)) if r is not None}
+
+
+def _after(t, y, t0):
+    return y[t >= t0]
+
+
+#: Observer peaking ends within this time [s]; the estimation-error panels are scaled to
+#: what follows it (the title says so).
+PEAKING = 0.5
 
 
 def fig4(sfb, ofb, ext=None):
@@ -82,42 +126,64 @@ def fig4(sfb, ofb, ext=None):
     ``ext``, optional: the extended-HGO run, drawn dotted beside the paper's two.
     """
     runs = _as_runs(sfb, ofb, ext)
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
-    ax[0, 0].plot(signal(sfb, "x_ref"), signal(sfb, "y_ref"), "k:", lw=0.8, label="reference")
+    fig, a, b, c, d = _layout("Fig. 4: circle tracking, state vs output feedback "
+                              "(+20 % parameters, disturbance)")
+    a.plot(signal(sfb, "x_ref"), signal(sfb, "y_ref"), "k:", lw=0.8, label="reference")
     for key, resp in runs.items():
         style, lab = _STYLE[key]
-        ax[0, 0].plot(signal(resp, "x"), signal(resp, "y"), style, label=lab)
-        ax[0, 1].plot(resp.time, signal(resp, "x") - signal(resp, "x_ref"), style, label=lab)
-    ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="(a) path")
-    ax[0, 0].legend()
-    ax[0, 1].set(xlabel="t [s]", ylabel="$x_e$ [m]", title="(b) tracking error $x - x_r$")
-    ax[0, 1].legend()
-    _velocities(ax[1, 0], runs)
-    _estimation_errors(ax[1, 1], ofb)
-    return finish_figure(fig, ax.flat, "Fig. 4: circle tracking, state vs output feedback "
-                   "(+20 % parameters, disturbance)")
+        a.plot(signal(resp, "x"), signal(resp, "y"), style, color=_COLOR[key], label=lab)
+        b.plot(resp.time, signal(resp, "x") - signal(resp, "x_ref"), style, color=_COLOR[key],
+               label=lab)
+    # datalim: the axes fill their cell, so the legend has room inside them
+    a.set(xlabel="x [m]", ylabel="y [m]", title="(a) path")
+    a.set_aspect("equal", adjustable="datalim")
+    a.legend(fontsize="small", loc="lower left")
+    b.set(xlabel="t [s]", ylabel="$x_e$ [m]", title="(b) tracking error $x - x_r$")
+    b.legend()
+    _velocities(c, runs)
+    t = ofb.time
+    d[0].plot(t, signal(ofb, "x") - signal(ofb, "x_hat"), color="C0", label="$e_x$")
+    d[0].plot(t, signal(ofb, "y") - signal(ofb, "y_hat"), color="C1", label="$e_y$")
+    d[0].set(ylabel="$e_x$, $e_y$ [m]", title="(d) estimation errors, OFB (HGO)")
+    _twin(d[0], r"$e_\theta$ [rad]",
+          [(t, signal(ofb, "theta") - signal(ofb, "theta_hat"), r"$e_\theta$ (right)")], "C2")
+    d[1].plot(t, signal(ofb, "v") - signal(ofb, "v_hat"), color="C3", label="$e_v$")
+    d[1].set(ylabel="$e_v$ [m/s]")
+    _twin(d[1], r"$e_\omega$ [rad/s]",
+          [(t, signal(ofb, "omega") - signal(ofb, "omega_hat"), r"$e_\omega$ (right)")], "C4")
+    return _finish(fig)
 
 
 def fig6(sfb, ofb, ext=None):
     """Figure 6 layout: posture, SFB vs OFB (a) path (b) pose (c) v, ω (d) estimation errors.
 
     ``ext``, optional: the extended-HGO run, drawn dotted beside the paper's two.
+    (d) is scaled to the errors after :data:`PEAKING` s; the observers' peaking
+    before it leaves the view.
     """
     runs = _as_runs(sfb, ofb, ext)
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    fig, a, b, c, d = _layout("Fig. 6: posture stabilization, state vs output feedback "
+                              "(+20 % parameters, disturbance, torque bound 40 N m under OFB)")
     for key, resp in runs.items():
         style, lab = _STYLE[key]
-        ax[0, 0].plot(signal(resp, "x"), signal(resp, "y"), style, color=_COLOR[key], label=lab)
-    ax[0, 0].plot(0, 0, "k+", ms=12)
-    ax[0, 0].set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="(a) path to the origin")
-    ax[0, 0].legend()
-    for n in ("x", "y", "theta"):
-        ax[0, 1].plot(sfb.time, signal(sfb, n), label=f"{n} SFB")
-        ax[0, 1].plot(ofb.time, signal(ofb, n), "--", label=f"{n} OFB")
-    ax[0, 1].set(xlabel="t [s]", title="(b) pose [m, m, rad]")
-    ax[0, 1].legend(ncol=2)
+        a.plot(signal(resp, "x"), signal(resp, "y"), style, color=_COLOR[key], label=lab)
+    a.plot(0, 0, "k+", ms=12)
+    a.set(xlabel="x [m]", ylabel="y [m]", title="(a) path to the origin")
+    a.set_aspect("equal", adjustable="datalim")
+    a.legend(fontsize="small")
+    for n, color in (("x", "C0"), ("y", "C1")):
+        b.plot(sfb.time, signal(sfb, n), color=color, label=f"{n} SFB")
+        b.plot(ofb.time, signal(ofb, n), "--", color=color, label=f"{n} OFB")
+    b.set(xlabel="t [s]", ylabel="x, y [m]", title=r"(b) pose (θ: right axis)")
+    right = b.twinx()
+    right.plot(sfb.time, signal(sfb, "theta"), color="C4", label=r"$\theta$ SFB")
+    right.plot(ofb.time, signal(ofb, "theta"), "--", color="C4", label=r"$\theta$ OFB")
+    right.set_ylabel(r"$\theta$ [rad]", color="C4")
+    handles = b.get_lines() + right.get_lines()
+    b.legend(handles=handles, labels=[h.get_label() for h in handles], ncol=3,
+             fontsize="small", loc="upper right")
     if ext is not None:  # the 1 cm scale where the two output-feedback runs differ
-        inset = ax[0, 1].inset_axes([0.3, 0.15, 0.65, 0.38])
+        inset = b.inset_axes([0.3, 0.15, 0.6, 0.38])
         k = ofb.time >= 5
         for key in ("hgo", "ehgo"):
             style, lab = _STYLE[key]
@@ -127,19 +193,28 @@ def fig6(sfb, ofb, ext=None):
         inset.set_title("x [m] after 5 s (band: ±1 cm)", fontsize="small")
         inset.tick_params(labelsize="small")
         inset.legend(fontsize="x-small")
-    _velocities(ax[1, 0], runs)
+    _velocities(c, runs)
     t = ofb.time
-    for n, lab in (("x", "$e_x$"), ("y", "$e_y$"), ("theta", r"$e_\theta$")):
-        ax[1, 1].plot(t, signal(ofb, n) - signal(ofb, f"{n}_hat"), label=lab)
-    ax[1, 1].plot(t, signal(ofb, "v") - signal(ofb, "v_hat"), label="$e_v$")
-    ax[1, 1].plot(t, signal(ofb, "omega") - signal(ofb, "omega_hat"), label=r"$e_\omega$")
+    err = {n: signal(ofb, n) - signal(ofb, f"{n}_hat") for n in ("x", "y", "theta", "v", "omega")}
+    d[0].plot(t, err["x"], color="C0", label="$e_x$")
+    d[0].plot(t, err["y"], color="C1", label="$e_y$")
+    d[0].set(ylabel="$e_x$, $e_y$ [m]",
+             title=f"(d) estimation errors, OFB (peaking before {PEAKING:g} s off scale)")
+    clip_view(d[0], [_after(t, err["x"], PEAKING), _after(t, err["y"], PEAKING)])
+    right = _twin(d[0], r"$e_\theta$ [rad]", [(t, err["theta"], r"$e_\theta$ (right)")], "C2")
+    clip_view(right, [_after(t, err["theta"], PEAKING)])
+    d[1].plot(t, err["v"], color="C3", label="$e_v$ (HGO)")
+    views = [_after(t, err["v"], PEAKING)]
     if ext is not None:
-        ax[1, 1].plot(ext.time, signal(ext, "v") - signal(ext, "v_hat"), "k:",
-                      label="$e_v$ extended HGO")
-    ax[1, 1].set(xlabel="t [s]", title="(d) estimation errors (OFB)", ylim=(-1, 1))
-    ax[1, 1].legend(ncol=2)
-    return finish_figure(fig, ax.flat, "Fig. 6: posture stabilization, state vs output feedback "
-                   "(+20 % parameters, disturbance, torque bound 40 N m under OFB)")
+        e_ext = signal(ext, "v") - signal(ext, "v_hat")
+        d[1].plot(ext.time, e_ext, "k:", label="$e_v$ (extended HGO)")
+        views.append(_after(ext.time, e_ext, PEAKING))
+    d[1].set(ylabel="$e_v$ [m/s]")
+    clip_view(d[1], views)
+    right = _twin(d[1], r"$e_\omega$ [rad/s]", [(t, err["omega"], r"$e_\omega$ (right)")],
+                  "C4")
+    clip_view(right, [_after(t, err["omega"], PEAKING)])
+    return _finish(fig)
 
 
 def _table_row(resp) -> dict:
@@ -177,7 +252,8 @@ def table2_markdown(rows: dict) -> str:
     cols = [c for c in cols if c[0] in rows]
 
     def line(label, paper, cell):
-        return f"| {label} | {paper} | " + " | ".join(cell(rows[k], pred) for k, _, pred in cols) + " |"
+        cells = " | ".join(cell(rows[k], pred) for k, _, pred in cols)
+        return f"| {label} | {paper} | {cells} |"
 
     def v_cell(r, pred):
         text = f"{r['max_v_error']:.2e} / {r['max_omega_error']:.1e}"
@@ -194,7 +270,8 @@ def table2_markdown(rows: dict) -> str:
         line("peak torque [N m]", "–", lambda r, _: f"{r['peak_torque']:.1f}"),
         "",
         "With the disturbance the paper's HGO does not bring the velocity estimation errors to "
-        "zero: they settle at ε (h2,1/h2,2) 2 P4,0 |τd| (`nhcontrol.analysis.velocity_error_bound`), and "
+        "zero: they settle at ε (h2,1/h2,2) 2 P4,0 |τd| "
+        "(`nhcontrol.analysis.velocity_error_bound`), and "
         "the position error at about 1 cm rather than the paper's 1 mm. Without the disturbance "
         "both vanish. The extended HGO (one disturbance-estimate state per channel, the same "
         "pairs times (s + √hi,2), the same ε) leaves only ε² (a2,1/a2,3) ω_d 2 P4,0 |τd| and "
@@ -218,7 +295,8 @@ def posture_table(runs: dict | None = None) -> dict:
 
     ``runs``: label -> response (default: :data:`POSTURE_RUNS`, simulated).
     """
-    runs = runs or {lab: simulate("posture", t_final=10.0, **kw) for lab, kw in POSTURE_RUNS.items()}
+    runs = runs or {lab: simulate("posture", t_final=10.0, **kw)
+                    for lab, kw in POSTURE_RUNS.items()}
     out = {}
     for lab, resp in runs.items():
         late = resp.time >= 5.0
@@ -237,7 +315,8 @@ def posture_markdown(table: dict) -> str:
     for lab, r in table.items():
         pose = ", ".join(f"{v:.1e}" for v in r["pose_at_10s"])
         late = ", ".join(f"{v:.1e}" for v in r["max_abs_after_5s"])
-        lines.append(f"| {lab} | {pose} | {late} | {r['max_v_error']:.1e} | {r['peak_torque']:.1f} |")
+        lines.append(f"| {lab} | {pose} | {late} | {r['max_v_error']:.1e} | "
+                     f"{r['peak_torque']:.1f} |")
     lines += ["", "Output feedback starts from the paper's estimate (0, 0, 45°), 7 m off, with the "
               "40 N m torque bound. The paper's HGO leaves x oscillating by its velocity bias "
               "(≈ 2.6 cm at ε = 0.01, linear in ε): ε = 0.0025 brings it just under 1 cm; the "
@@ -292,7 +371,8 @@ def output_feedback_figures(out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     circle = _runs("circle")
     ofb_nodist = simulate("circle", estimator="hgo", disturbance=False)
-    written = [save_figure(fig4(circle["state"], circle["hgo"], circle["ehgo"]), out_dir / "fig4.png")]
+    written = [save_figure(fig4(circle["state"], circle["hgo"], circle["ehgo"]),
+                           out_dir / "fig4.png")]
     posture = _runs("posture")
     written.append(save_figure(fig6(posture["state"], posture["hgo"], posture["ehgo"]),
                                out_dir / "fig6.png"))

@@ -21,6 +21,7 @@ __all__ = ["reproduce", "GROUPS"]
 
 def _comparison(out):
     import os
+
     from .comparison import comparison_figures
     return comparison_figures(out, processes=min(4, os.cpu_count() or 1))
 
