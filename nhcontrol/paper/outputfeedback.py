@@ -90,8 +90,8 @@ def _twin(ax, ylabel, curves, color):
     twin.set_ylabel(ylabel, color=color)
     twin.tick_params(axis="y", colors=color)
     handles = ax.get_lines() + twin.get_lines()
-    ax.legend(handles=handles, labels=[h.get_label() for h in handles], fontsize="small",
-              loc="upper right", ncol=len(handles))
+    ax.legend(handles=handles, labels=[h.get_label() for h in handles], fontsize="x-small",
+              loc="lower right", ncol=len(handles), framealpha=0.9)
     return twin
 
 
@@ -142,15 +142,19 @@ def fig4(sfb, ofb, ext=None):
     b.legend()
     _velocities(c, runs)
     t = ofb.time
-    d[0].plot(t, signal(ofb, "x") - signal(ofb, "x_hat"), color="C0", label="$e_x$")
-    d[0].plot(t, signal(ofb, "y") - signal(ofb, "y_hat"), color="C1", label="$e_y$")
-    d[0].set(ylabel="$e_x$, $e_y$ [m]", title="(d) estimation errors, OFB (HGO)")
-    _twin(d[0], r"$e_\theta$ [rad]",
-          [(t, signal(ofb, "theta") - signal(ofb, "theta_hat"), r"$e_\theta$ (right)")], "C2")
-    d[1].plot(t, signal(ofb, "v") - signal(ofb, "v_hat"), color="C3", label="$e_v$")
+    err = {n: signal(ofb, n) - signal(ofb, f"{n}_hat") for n in ("x", "y", "theta", "v", "omega")}
+    d[0].plot(t, err["x"], color="C0", label="$e_x$")
+    d[0].plot(t, err["y"], color="C1", label="$e_y$")
+    d[0].set(ylabel="$e_x$, $e_y$ [m]",
+             title=f"(d) estimation errors, OFB (HGO; peaking before {PEAKING:g} s off scale)")
+    clip_view(d[0], [_after(t, err["x"], PEAKING), _after(t, err["y"], PEAKING)])
+    right = _twin(d[0], r"$e_\theta$ [rad]", [(t, err["theta"], r"$e_\theta$ (right)")], "C2")
+    clip_view(right, [_after(t, err["theta"], PEAKING)])
+    d[1].plot(t, err["v"], color="C3", label="$e_v$")
     d[1].set(ylabel="$e_v$ [m/s]")
-    _twin(d[1], r"$e_\omega$ [rad/s]",
-          [(t, signal(ofb, "omega") - signal(ofb, "omega_hat"), r"$e_\omega$ (right)")], "C4")
+    clip_view(d[1], [_after(t, err["v"], PEAKING)])
+    right = _twin(d[1], r"$e_\omega$ [rad/s]", [(t, err["omega"], r"$e_\omega$ (right)")], "C4")
+    clip_view(right, [_after(t, err["omega"], PEAKING)])
     return _finish(fig)
 
 
