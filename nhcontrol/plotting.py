@@ -100,7 +100,7 @@ def plot_run(resp, title: str | None = None):
     v, w = signal(resp, "v"), signal(resp, "omega")
     ax[1, 1].plot(t, v, label="v [m/s]")
     ax[1, 1].plot(t, w, label=r"$\omega$ [rad/s]")
-    title = "velocities"
+    vel_title = "velocities"
     if "v_hat" in resp.output_labels and resp.params.get("estimator") != "state":
         v_hat, w_hat = signal(resp, "v_hat"), signal(resp, "omega_hat")
         ax[1, 1].plot(t, v_hat, "--", label=r"$\hat v$ [m/s]")
@@ -110,10 +110,9 @@ def plot_run(resp, title: str | None = None):
         lo, hi = clip_view(ax[1, 1], [v, w])
         out = (v_hat < lo) | (v_hat > hi) | (w_hat < lo) | (w_hat > hi)
         if out.any():
-            peak = max(np.abs(v_hat).max(), np.abs(w_hat).max())
-            title = (f"velocities (estimates off scale until t = {t[out].max():.2g} s,\n"
-                     f"observer peaking to {peak:.3g})")
-    ax[1, 1].set(xlabel="t [s]", title=title)
+            vel_title = (f"velocities (estimates off scale until t = {t[out].max():.2g} s:\n"
+                         f"observer peaking, |v̂| up to {np.abs(v_hat).max():.3g} m/s)")
+    ax[1, 1].set(xlabel="t [s]", title=vel_title)
     ax[1, 1].legend()
     for a in ax.flat:
         a.grid(True, alpha=0.3)
