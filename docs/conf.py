@@ -45,7 +45,7 @@ extensions = [
 sys.path.insert(0, str(HERE / "_ext"))
 
 # --- sources ---------------------------------------------------------------------------------
-exclude_patterns = ["_build", "jupyter_execute", "**.ipynb_checkpoints", "README.md"]
+exclude_patterns = ["_build", "jupyter_execute", "**.ipynb_checkpoints", "figures", "README.md"]
 templates_path = ["_templates"]
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
 root_doc = "index"

@@ -62,6 +62,8 @@ def package_names() -> set[str]:
         import nhcontrol
         names = {"nhcontrol", *(f"nhcontrol.{n}" for n in dir(nhcontrol))}
         for info in pkgutil.walk_packages(nhcontrol.__path__, "nhcontrol."):
+            if info.name.endswith("__main__"):  # importing it would run the command line
+                continue
             try:
                 mod = importlib.import_module(info.name)
             except Exception:  # noqa: BLE001 - an optional dependency missing
