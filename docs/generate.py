@@ -1,6 +1,7 @@
 """Generate the site's results: run the commands, write the results page and the gallery.
 
-Run from the repository root (it takes 15-25 minutes on two cores)::
+Run from the repository root (23 minutes on two shared cores at a load of 6, 14 of them
+the trade-off sweep; the notebooks another 4)::
 
     python docs/generate.py               # every command, then results.md and gallery.md
     python docs/generate.py --pages       # only rewrite the two pages from docs/figures/
@@ -26,7 +27,7 @@ import shlex
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
@@ -177,7 +178,7 @@ def _read_runs() -> dict:
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def _load() -> float | None:
