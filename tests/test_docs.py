@@ -99,3 +99,33 @@ def test_rendered_notebooks_are_the_sources_with_outputs():
             "--notebooks")
         outputs = sum(len(c.get("outputs", [])) for c in b if c["cell_type"] == "code")
         assert outputs > 0, f"{done.name} has no outputs"
+
+
+def test_moving_average_removes_what_repeats_within_its_window():
+    """Fig. 3 (d)'s torques: the average over one period of a sinusoid is zero, a constant
+    stays itself, and the result keeps the samples' length."""
+    import numpy as np
+
+    from nhcontrol.plotting import moving_average
+    t = np.arange(0, 10.0 + 1e-9, 1e-3)
+    period = 2 * np.pi / 3.0
+    y = 7.0 + 5.0 * np.sin(3.0 * t)
+    avg = moving_average(t, y, period)
+    assert avg.shape == t.shape
+    inner = slice(len(t) // 5, -len(t) // 5)  # the full window, away from the ends
+    np.testing.assert_allclose(avg[inner], 7.0, atol=5.0 * 2e-3)
+    np.testing.assert_allclose(moving_average(t, np.full_like(t, 3.5), 0.2), 3.5, rtol=1e-12)
+
+
+def test_clip_view_keeps_the_given_samples_and_drops_the_peaking():
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from nhcontrol.plotting import clip_view
+    fig, ax = plt.subplots()
+    true = np.sin(np.linspace(0, 6, 100))
+    ax.plot(np.r_[true, 300.0])  # an estimate peaking far off
+    lo, hi = clip_view(ax, [true], margin=0.1)
+    assert ax.get_ylim() == (lo, hi)
+    assert lo < true.min() and hi > true.max() and hi < 300.0
+    plt.close(fig)
