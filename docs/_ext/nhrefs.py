@@ -73,8 +73,10 @@ def package_names() -> set[str]:
                 names.add(f"{info.name}.{attr}")
                 names.add(attr)
                 obj = getattr(mod, attr, None)
-                if isinstance(obj, type):  # methods and attributes of classes
-                    for member in vars(obj):
+                if isinstance(obj, type):  # methods, attributes and fields of classes
+                    members = {*vars(obj), *getattr(obj, "__annotations__", {}),
+                               *getattr(obj, "__dataclass_fields__", {})}
+                    for member in members:
                         names.add(f"{info.name}.{attr}.{member}")
                         names.add(f"{attr}.{member}")
                         names.add(member)
