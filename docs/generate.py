@@ -163,7 +163,8 @@ def run_commands(names) -> None:
         subprocess.run(cmd, cwd=ROOT, env=env, check=True)
         wall = time.perf_counter() - start
         record["runs"][name] = {"command": f"nhcontrol {args}", "wall_s": round(wall, 1),
-                                "finished": _now(), "load_average": _load()}
+                                "finished": _now(), "load_average": _load(),
+                                "commit": record["machine"]["commit"]}
         print(f"  {wall:.0f} s", flush=True)
         (FIGURES / "runs.json").write_text(json.dumps(record, indent=2) + "\n")
 
@@ -194,7 +195,7 @@ def stamp(record: dict, names) -> list[str]:
     m = record.get("machine", {})
     v = m.get("versions", {})
     lines = ["```{admonition} Produced by",
-             f"`python docs/generate.py` at commit `{m.get('commit', '?')}`, on "
+             "`python docs/generate.py`, on "
              f"{m.get('cpu', '?')} ({m.get('cores', '?')} cores, {m.get('memory', '?')}), "
              f"{m.get('system', '?')}, Python {m.get('python', '?')}; "
              + ", ".join(f"{k} {v[k]}" for k in _PACKAGES if k in v) + ".", ""]
@@ -203,8 +204,8 @@ def stamp(record: dict, names) -> list[str]:
         if run is None:
             continue
         load = run.get("load_average")
-        lines.append(f"- `{run['command']}`: finished {run['finished']}, "
-                     f"{run['wall_s']:.0f} s wall"
+        lines.append(f"- `{run['command']}`: finished {run['finished']} at commit "
+                     f"`{run.get('commit', m.get('commit', '?'))}`, {run['wall_s']:.0f} s wall"
                      + (f" (load average {load:g})" if load is not None else "") + ".")
     lines.append("```")
     return lines
