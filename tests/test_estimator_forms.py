@@ -25,8 +25,12 @@ from scipy.integrate import solve_ivp
 import nhcontrol
 from nhcontrol import ESTIMATORS, BlockKernels, RegistryError, compiled_block
 from nhcontrol.blocks.estimators import ESTIMATE_SIGNALS, ESTIMATOR_INPUTS
-from nhcontrol.blocks.estimators.discrete import (GENERIC_FORMS, discrete_block, discrete_form,
-                                                  discretize)
+from nhcontrol.blocks.estimators.discrete import (
+    GENERIC_FORMS,
+    discrete_block,
+    discrete_form,
+    discretize,
+)
 from nhcontrol.commands.args import discretizations
 from nhcontrol.spec import resolve
 
@@ -107,7 +111,7 @@ def continuous(block, Ts, n):
     x, out = X0.copy(), [X0.copy()]
     for k in range(n):
         u = inputs(k * Ts)[:5]
-        sol = solve_ivp(lambda t, z: block.updfcn(t, z, u, {}), (k * Ts, (k + 1) * Ts), x,
+        sol = solve_ivp(lambda t, z, u=u: block.updfcn(t, z, u, {}), (k * Ts, (k + 1) * Ts), x,
                         method="DOP853", rtol=1e-12, atol=1e-14)
         x = sol.y[:, -1]
         out.append(x)
@@ -127,8 +131,9 @@ def test_users_estimator_gets_euler_and_rk4_converging_at_their_order(lag):
     assert lag.forms["rk4"] is GENERIC_FORMS["rk4"]
     cont = lag_estimator()
     for method, low, high in (("euler", 1.8, 2.3), ("rk4", 13.0, 19.0)):
-        errs = errors(lambda Ts: discrete_form(resolve("circle", estimator="lag", sample_time=Ts,
-                                                       discretization=method), Ts, method),
+        errs = errors(lambda Ts, method=method: discrete_form(
+                          resolve("circle", estimator="lag", sample_time=Ts,
+                                  discretization=method), Ts, method),
                       cont, (2e-3, 1e-3))
         assert low < errs[0] / errs[1] < high, (method, errs)
         assert errs[1] < (2e-2 if method == "euler" else 1e-6), (method, errs)
