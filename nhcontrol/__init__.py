@@ -39,7 +39,7 @@ _BLOCKS = ("wmr_plant", "reference_generator", "disturbance_source", "sensor",
            "BSMCGains", "BacksteppingGains", "BlockKernels", "compiled_block",
            "Path", "circle", "lemniscate", "posture", "path_from_callable",
            "DerivedParameters", "derived_system", "torque_lag", "rate_limiter", "dc_motor",
-           "DerivedModel", "derived_plant", "derived_bsmc_controller", "derived_hgo_estimator")
+           "DerivedModel", "derived_plant")
 #: Each lazily loaded name and the submodule it comes from (tests/test_imports.py checks
 #: them against the modules' ``__all__``).
 _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),

@@ -258,7 +258,7 @@ class SystemEntry:
         ``nf_rhs(z, tau, taud, p)``, ``state_from_normal(z, p)``,
         ``normal_from_state(x, p)``, ``linearizing_torque(u, z, p)`` and
         ``pose_state(pose)``, as :class:`~nhcontrol.systems.wmr.WMRModel` and
-        :class:`~nhcontrol.blocks.generic.DerivedModel`. None: not analysable.
+        :class:`~nhcontrol.systems.derived.DerivedModel`. None: not analysable.
         Its ``primitives()``, if any, replace the WMR's normal-form kernel in
         every block (:mod:`nhcontrol.systems.model`).
     provides : tuple of str

@@ -1,4 +1,8 @@
-"""Blocks from a derived normal form: the WMR against its closed forms, and a second system.
+"""A derived normal form: the WMR against its closed forms, and a second system.
+
+The blocks are the ones the WMR runs, rebound to the derived model's primitive
+(:mod:`nhcontrol.systems.model`); they are checked against the closed forms (the
+derived WMR) and against the lambdified NumPy reduction (both systems).
 
 The second system is the inertial differential drive of
 ``nhcontrol.systems.examples`` (wheel angles in q, n = 5, m = 3). The
@@ -15,13 +19,9 @@ from conftest import random_states
 
 from nhcontrol import DerivedParameters, simulate
 from nhcontrol.blocks import estimators as est
-from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller, estimate_to_normal
-from nhcontrol.blocks.generic import (
-    DerivedModel,
-    derived_bsmc_controller,
-    derived_hgo_estimator,
-    derived_plant,
-)
+from nhcontrol.blocks.bsmc import BSMCGains, bsmc_controller, bsmc_terms, estimate_to_normal
+from nhcontrol.blocks.derived import derived_plant
+from nhcontrol.blocks.estimators.hgo import hgo_injection
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.blocks.references import circle
 from nhcontrol.metrics import position_error
@@ -35,6 +35,7 @@ from nhcontrol.systems.examples import (
     inertial_ddr_description,
     reduced_inertia,
 )
+from nhcontrol.systems.derived import DerivedModel
 from nhcontrol.systems.wmr import WMRParameters
 from nhcontrol.systems.wmr_symbolic import wmr_description
 
@@ -92,7 +93,7 @@ def test_wmr_model_coordinates_and_torque_equal_closed_forms(rng, wmr_model):
 def test_wmr_blocks_equal_hand_written_blocks(rng, wmr_model):
     system = wmr_model.system
     pairs = [(derived_plant(system, TRUE.array), wmr_plant(TRUE)),
-             (derived_bsmc_controller(wmr_model, BSMCGains(delta=0.01)),
+             (bsmc_controller(BSMCGains(delta=0.01), wmr_model.parameters(), model=wmr_model),
               bsmc_controller(BSMCGains(delta=0.01)))]
     for mine, theirs in pairs:
         assert (mine.input_labels, mine.output_labels, mine.state_labels) == (
@@ -121,7 +122,8 @@ def test_wmr_blocks_equal_hand_written_blocks(rng, wmr_model):
 
 
 def test_wmr_hgo_equals_hand_written_hgo(rng, wmr_model):
-    hgo = derived_hgo_estimator(wmr_model, **est.HGO_POSTURE, xhat0=est.XHAT0_POSTURE)
+    hgo = est.hgo_estimator(**est.HGO_POSTURE, xhat0=est.XHAT0_POSTURE,
+                            p0=wmr_model.parameters(), model=wmr_model)
     hgo_h = est.hgo_estimator(**est.HGO_POSTURE, xhat0=est.XHAT0_POSTURE)
     assert (hgo.input_labels, hgo.state_labels, hgo.output_labels) == (
         hgo_h.input_labels, hgo_h.state_labels, hgo_h.output_labels)
@@ -347,24 +349,42 @@ def _rel(got, want):
     return np.abs(np.asarray(got) - want).max() / max(np.abs(want).max(), 1e-300)
 
 
+def _controller_reference(model, gains, p):
+    """The BSMC by the lambdified reduction: u from bsmc_terms, τ = β̄0⁻¹ (u − ᾱ − Γ̄0)."""
+    g = gains.array
+
+    def out(inp, prm):
+        g_ = g.copy()
+        g_[0] = prm.get("bsmc_k1", g[0])
+        p_ = p.copy()
+        for k, name in enumerate(model.system.params):
+            p_[k] = prm.get("ctrl_" + str(name), p[k])
+        est_, ref = np.ascontiguousarray(inp[:5]), np.ascontiguousarray(inp[5:])
+        terms = bsmc_terms(est_, ref, g_)
+        tau = model.linearizing_torque(terms[8:10], estimate_to_normal(est_), p_)
+        return np.clip(tau, -g_[10], g_[10])
+    return out
+
+
 @pytest.mark.parametrize("which", ["wmr", "ddr"])
-def test_compiled_kernels_equal_the_lambdified_path(rng, wmr_model, ddr, which):
-    """Plant rhs and outputs, controller, HGO rhs/out: 1e-10 relative at random states."""
+def test_rebound_blocks_equal_the_lambdified_reduction(rng, wmr_model, ddr, which):
+    """Plant rhs and outputs (generated kernels), and the WMR's BSMC and HGO rebound to the
+    derived primitive, against the lambdified NumPy model: 1e-10 relative at random states."""
     model, p = (wmr_model, TRUE.array) if which == "wmr" else (ddr, DDR_COUPLED)
     states = random_states(rng, 40) if which == "wmr" else ddr_states(rng, 40)
     system = model.system
+    nominal = DerivedParameters(tuple(map(str, system.params)), tuple(p))
     plant = derived_plant(system, p), derived_plant(system, p, compiled=False)
     gains = BSMCGains(delta=0.01, tau_max=1e6)
-    ctrl = (derived_bsmc_controller(model, gains, p),
-            derived_bsmc_controller(model, gains, p, compiled=False))
-    hgo = (derived_hgo_estimator(model, **est.HGO_POSTURE, p0=p, xhat0=est.XHAT0_POSTURE),
-           derived_hgo_estimator(model, **est.HGO_POSTURE, p0=p, xhat0=est.XHAT0_POSTURE,
-                                 compiled=False))
-    for fast, slow in (plant, ctrl, hgo):
-        assert fast.kernels is not None and not hasattr(slow, "kernels")
-        assert (fast.input_labels, fast.output_labels, fast.state_labels, fast.params) == (
-            slow.input_labels, slow.output_labels, slow.state_labels, slow.params)
-    np.testing.assert_array_equal(hgo[0].initial_state, hgo[1].initial_state)
+    ctrl = bsmc_controller(gains, nominal, model=model)
+    ctrl_ref = _controller_reference(model, gains, p)
+    hgo = est.hgo_estimator(**est.HGO_POSTURE, p0=nominal, xhat0=est.XHAT0_POSTURE, model=model)
+    hgo_gains = np.array([est.HGO_POSTURE[k] for k in est.HGO_GAIN_NAMES])
+    assert plant[0].kernels is not None and not hasattr(plant[1], "kernels")
+    assert (plant[0].input_labels, plant[0].output_labels, plant[0].state_labels) == (
+        plant[1].input_labels, plant[1].output_labels, plant[1].state_labels)
+    # rebound, not the WMR's cached kernels: compiled in memory
+    assert ctrl.kernels.out is not bsmc_controller().kernels.out
     path, worst = circle(), {}
     for x, e in zip(states, random_estimates(rng, 40)):
         u = np.concatenate([rng.uniform(-10, 10, 2), rng.uniform(-5, 5, 2)])
@@ -377,29 +397,27 @@ def test_compiled_kernels_equal_the_lambdified_path(rng, wmr_model, ddr, which):
         e[:3] = ref[:3] + rng.normal(0, [0.1, 0.1, 0.2])
         inp = np.concatenate([e, ref])
         for prm in ({}, {"bsmc_k1": 2.0, "ctrl_" + str(system.params[1]): 5.0}):
-            worst["ctrl"] = max(worst.get("ctrl", 0), _rel(ctrl[0].output(0, [], inp, params=prm),
-                                                            ctrl[1].output(0, [], inp, params=prm)))
+            worst["ctrl"] = max(worst.get("ctrl", 0),
+                                _rel(ctrl.output(0, [], inp, params=prm)[:2], ctrl_ref(inp, prm)))
         z = model.estimate_from_state(x, p)
         zh = estimate_to_normal(z) + rng.normal(0, 0.3, 5)
         hu = np.concatenate([x[model._index] + rng.normal(0, 0.1, 3), rng.uniform(-5, 5, 2)])
-        for prm in ({}, {"hgo_eps1": 0.05, "hgo_" + str(system.params[0]): 0.1}):
-            worst["hgo"] = max(worst.get("hgo", 0), _rel(hgo[0].dynamics(0, zh, hu, params=prm),
-                                                          hgo[1].dynamics(0, zh, hu, params=prm)))
-        worst["hgo_out"] = max(worst.get("hgo_out", 0), _rel(hgo[0].output(0, zh, hu),
-                                                              hgo[1].output(0, zh, hu)))
+        want = (model.nf_rhs(zh, hu[3:5], np.zeros(2), p)
+                + hgo_injection(zh, np.ascontiguousarray(hu[:3]), hgo_gains))
+        worst["hgo"] = max(worst.get("hgo", 0), _rel(hgo.dynamics(0, zh, hu), want))
     assert max(worst.values()) < 1e-10, worst  # measured <= 6e-15 (relative to the largest entry)
     with pytest.raises(ValueError, match="eps2"):
-        hgo[0].dynamics(0, zh, hu, params={"hgo_eps2": -1.0})
+        hgo.dynamics(0, zh, hu, params={"hgo_eps2": -1.0})
     with pytest.raises(ValueError, match="k1"):
-        ctrl[0].output(0, [], inp, params={"bsmc_k1": -1.0})
+        ctrl.output(0, [], inp, params={"bsmc_k1": -1.0})
 
 
 def test_compiled_controller_reports_a_singular_beta(wmr_model):
-    ctrl = derived_bsmc_controller(wmr_model, BSMCGains(delta=0.01))
+    ctrl = bsmc_controller(BSMCGains(delta=0.01), wmr_model.parameters(), model=wmr_model)
     singular = {f"ctrl_{s}": v for s, v in zip(wmr_model.system.params,
                                                 WMRParameters(I=1e14).array)}
     inp = np.concatenate([[0.1, 0.2, 0.3, 0.4, 0.5], circle()(1.0)])
-    with pytest.raises(ValueError, match="beta is singular"):
+    with pytest.raises(ValueError, match="beta_0 is singular"):
         ctrl.output(0, [], inp, params=singular)
 
 

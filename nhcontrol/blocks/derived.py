@@ -3,7 +3,7 @@
 :func:`derived_system` makes a :class:`~nhcontrol.registry.SystemEntry` from
 a :class:`~nhcontrol.systems.nonholonomic.NonholonomicSystem` description:
 the plant of Eq. 10, and the BSMC, state pass-through and HGO on the
-*derived* normal form (:mod:`nhcontrol.blocks.generic`) in place of the
+*derived* normal form (:mod:`nhcontrol.systems.derived`) in place of the
 WMR's closed forms. ``simulate(system=name)``, ``montecarlo`` and
 ``nhcontrol simulate --system name`` then run it, on the fast path: the
 blocks carry numba kernels generated from the sympy expressions (compiled in
@@ -18,12 +18,117 @@ The symbolic derivation and the kernels' compilation cost seconds, so they run o
 from __future__ import annotations
 
 import functools
-from typing import Callable
+import math
+from typing import TYPE_CHECKING, Callable, Sequence
+
+import control as ct
+import numpy as np
 
 from ..registry import SYSTEMS, SystemEntry
-from ..systems.model import DerivedParameters
+from ..systems.model import BODY_SPEEDS, DerivedParameters
+from .compiled import BlockKernels, compiled_block
 
-__all__ = ["DerivedParameters", "derived_system"]
+if TYPE_CHECKING:  # the derivation imports sympy: a second, on first use only
+    import sympy as sp
+
+    from ..systems.nonholonomic import NonholonomicSystem
+
+__all__ = ["DerivedParameters", "derived_plant", "derived_system"]
+
+
+def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
+                  inputs: Sequence[str] = ("tau_r", "tau_l"),
+                  disturbances: Sequence[str] = ("taud_r", "taud_l"),
+                  prefix: str = "plant_", compiled: bool = True,
+                  pose: Sequence[sp.Symbol] | None = None) -> ct.NonlinearIOSystem:
+    """Any system of the class (Eq. 10) as a ``NonlinearIOSystem``.
+
+    Parameters
+    ----------
+    system : NonholonomicSystem
+    params : array_like, optional
+        True parameter values in ``system.params`` order (default
+        ``system.nominal``); block params ``plant_<name>``.
+    inputs, disturbances : sequence of str
+        Names of the n − m control and disturbance torques (τ − τd enters).
+    compiled : bool
+        True (default): the block carries numba kernels generated from the
+        sympy expressions (:func:`plant_kernels`), so it runs on the fast
+        path; False: the lambdified NumPy model (``system.rhs()``), for
+        reference.
+    pose : three symbols of ``system.q``, optional
+        The pose ``(x, y, θ)`` (default the first three coordinates).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States named after ``system.x``; outputs the states, then the body
+        speeds ``v = ẋ cos θ + ẏ sin θ`` and ``ω = θ̇`` at the true
+        parameters (a state named ``v`` or ``omega`` must be that speed).
+
+    Raises
+    ------
+    ValueError
+        If a state named ``v`` or ``omega`` is not the body speed of that name.
+    """
+    from ..systems.derived import _finite_check, _vector, output_kernel, plant_kernels, system_params
+    if len(inputs) != system.k or len(disturbances) != system.k:
+        raise ValueError(f"{system.name} has {system.k} inputs: give {system.k} input and "
+                         f"disturbance names, got {list(inputs)}, {list(disturbances)}")
+    prm0 = system_params(system, params, prefix)
+    names, default = list(prm0), np.array(list(prm0.values()))
+    states = [str(s) for s in system.x]
+    outputs = states + [n for n in BODY_SPEEDS if n not in states]
+    _check_named_speeds(system, pose, default)
+    if compiled:
+        kernels = BlockKernels(out=output_kernel(system, pose), rhs=plant_kernels(system),
+                               params=tuple(names), feedthrough=False)
+        return compiled_block(kernels, inputs=[*inputs, *disturbances], outputs=outputs,
+                              states=states, params=prm0, name=name,
+                              validate=_finite_check(f"block {name!r}", names))
+    f, k = system.rhs(), system.k
+    speeds = _speeds_fn(system, pose)
+
+    def updfcn(t, x, u, prm):
+        return f(x, u[:k], u[k:], _vector(prm, names, default))
+
+    def outfcn(t, x, u, prm):
+        return np.concatenate([x, speeds(x, _vector(prm, names, default))])
+
+    return ct.nlsys(updfcn, outfcn, name=name, states=states, outputs=outputs,
+                    inputs=[*inputs, *disturbances], params=prm0)
+
+
+def _speeds_fn(system: NonholonomicSystem, pose=None):
+    """NumPy form of the body-speed outputs of :func:`~nhcontrol.systems.derived.output_kernel`."""
+    from ..systems.derived import body_speed_names, pose_index
+    ix, iy, ith = pose_index(system, pose)
+    extra = body_speed_names(system)
+
+    def speeds(x, p):
+        qdot = system.reduced_terms(x, p)[0]
+        v = qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith])
+        return np.array([{"v": v, "omega": qdot[ith]}[n] for n in extra], dtype=float)
+    return speeds
+
+
+def _check_named_speeds(system: NonholonomicSystem, pose, p) -> None:
+    """A state named ``v`` or ``omega`` must equal that body speed (at generic states)."""
+    from ..systems.derived import pose_index
+    states = [str(s) for s in system.x]
+    named = [n for n in BODY_SPEEDS if n in states]
+    if not named:
+        return
+    ix, iy, ith = pose_index(system, pose)
+    rng = np.random.default_rng(0)
+    for x in rng.uniform(-1.0, 1.0, (4, len(states))):
+        qdot = system.reduced_terms(x, p)[0]
+        speed = {"v": qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith]),
+                 "omega": qdot[ith]}
+        for n in named:
+            if not np.isclose(x[states.index(n)], speed[n], rtol=1e-9, atol=1e-12):
+                raise ValueError(f"{system.name}: its state {n!r} is not the body speed "
+                                 f"{n} (plants output v and omega); rename that coordinate")
 
 
 def derived_system(name: str, describe: Callable, help: str = "",
@@ -36,16 +141,13 @@ def derived_system(name: str, describe: Callable, help: str = "",
 
     @functools.cache
     def model():
-        from .generic import (
-            DerivedModel,  # sympy: a second to import, seconds to derive
-        )
+        from ..systems.derived import DerivedModel  # sympy: a second, seconds to derive
         return DerivedModel(describe())
 
     def nominal():
         return model().parameters()
 
     def plant(true):
-        from .generic import derived_plant
         return derived_plant(model().system, true.array)
 
     return SystemEntry(name, plant=plant, nominal=nominal,

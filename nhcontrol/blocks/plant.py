@@ -7,6 +7,7 @@ import numpy as np
 
 from ..kernel import kernel
 from ..registry import SYSTEMS, SystemEntry
+from ..systems.model import BODY_SPEEDS
 from ..systems.wmr import (PARAMETER_NAMES, WMRModel, WMRParameters, plant_derivative,
                            wheel_to_body)
 from .compiled import BlockKernels, compiled_block
@@ -15,9 +16,6 @@ __all__ = ["wmr_plant", "wmr_plant_rhs", "wmr_plant_rhs_tuple", "state_output",
            "state_output_tuple", "PLANT_STATES", "PLANT_INPUTS", "PLANT_PREFIX", "BODY_SPEEDS"]
 
 PLANT_STATES = ("x", "y", "theta", "omega_r", "omega_l")
-#: Outputs every plant of the class has beside its state: the true forward and
-#: angular speed of the pose, which the metrics and state feedback read.
-BODY_SPEEDS = ("v", "omega")
 PLANT_INPUTS = ("tau_r", "tau_l", "taud_r", "taud_l")
 PLANT_PREFIX = "plant_"
 

@@ -9,7 +9,7 @@ system only through one kernel, the normal-form coefficients::
 with ξ̇i,2 = ᾱi + Γ̄i + β̄i (τ − τd) at z = [η1, θ, ξ1,2, ξ2,1, ξ2,2] and the
 parameter vector ``p`` of the system's own parameters. The WMR's closed form is
 :func:`nhcontrol.systems.wmr.nf_coefficients`; a derived system's is generated
-from its J, S, Q, M, V, B (:class:`~nhcontrol.blocks.generic.DerivedModel`).
+from its J, S, Q, M, V, B (:class:`~nhcontrol.systems.derived.DerivedModel`).
 
 The blocks' kernels are written once, against the WMR's primitive, and cached
 on disk. :func:`rebind` makes the same kernels for another system: a copy of
@@ -32,7 +32,11 @@ from numba.core.dispatcher import Dispatcher
 from ..checks import number
 from ..exceptions import ParameterError
 
-__all__ = ["rebind", "bind_kernels", "parameter_check", "nominal_of", "DerivedParameters"]
+#: Outputs every plant of the class has beside its state: the true forward and
+#: angular speed of the pose, which the metrics and state feedback read.
+BODY_SPEEDS = ("v", "omega")
+
+__all__ = ["BODY_SPEEDS", "rebind", "bind_kernels", "parameter_check", "nominal_of", "DerivedParameters"]
 
 _REBOUND: dict = {}
 

@@ -1,29 +1,21 @@
-"""Plant, BSMC and HGO blocks for any system of the class, from its derived normal form.
+"""Any system of the class from its J, S, Q, M, V, B: the derived model the blocks run on.
 
 :class:`~nhcontrol.systems.nonholonomic.NonholonomicSystem` derives the
 reduced model (Eq. 10) and :class:`~nhcontrol.systems.nonholonomic.NormalForm`
-the terms ᾱ, Γ̄, β̄ (Eq. 14) from J, S, Q, M, V, B. This module turns them
-into blocks with the signal contract of ``docs/design.md``, so that a new
-robot of the class runs in the same loops as the paper's WMR:
+the terms ᾱ, Γ̄, β̄ (Eq. 14). This module compiles them:
 
-* :func:`derived_plant` - any system of the class (Eq. 10); states and
-  outputs named after ``system.x``, inputs ``tau_r, tau_l, taud_r, taud_l``.
-* :class:`DerivedModel` - the derived normal form in the coordinates the
-  BSMC of :mod:`~nhcontrol.blocks.bsmc` works in; checks that the system
-  fits that controller (see below).
-* :func:`derived_bsmc_controller`, :func:`derived_hgo_estimator` - the
-  BSMC (the existing
-  :func:`~nhcontrol.blocks.bsmc.bsmc_terms` kernel for u, then
-  τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the *derived* nominal terms) and the HGO of
-  Eq. 72 (the injection terms of
-  :func:`~nhcontrol.blocks.estimators.hgo_injection`, its model part derived).
+* :class:`DerivedModel` - the derived normal form in the coordinates of the
+  blocks (z = [η1, θ, ξ1,2, ξ2,1, ξ2,2], the WMR's); it checks that the system
+  fits them, and its :meth:`~DerivedModel.primitives` replace the WMR's
+  normal-form kernel in every block (:mod:`nhcontrol.systems.model`), so the
+  HGO, the extended HGO, the super-twisting observer, the BSMC and the
+  backstepping controller run on it unchanged;
+* :func:`plant_kernels` and :func:`output_kernel` - the numba kernels of its
+  plant block (:func:`nhcontrol.blocks.derived.derived_plant`): Eq. 10, and
+  the state with the body speeds ``v, omega``.
 
-:mod:`nhcontrol.blocks.derived` registers such a system, so that
-``simulate(system=name)`` and every other path run it.
-
-The BSMC of ``bsmc.py`` reads the estimate ``[x, y, θ, v, ω]`` and assumes
-outputs ``y1 = θ``, ``y2 = x cos θ + y sin θ``, internal coordinate
-``η1 = x sin θ − y cos θ`` with ``η̇1 = ξ1,2 ξ2,1`` (no side slip at
+The blocks assume outputs ``y1 = θ``, ``y2 = x cos θ + y sin θ``, internal
+coordinate ``η1 = x sin θ − y cos θ`` with ``η̇1 = ξ1,2 ξ2,1`` (no side slip at
 (x, y)), and nominal terms that do not depend on coordinates the estimate
 does not carry (here the wheel angles of an inertial drive).
 :class:`DerivedModel` checks all of this symbolically and says which
@@ -36,7 +28,6 @@ from __future__ import annotations
 import math
 from typing import Mapping, Sequence
 
-import control as ct
 import numpy as np
 import sympy as sp
 from numba import njit
@@ -44,44 +35,23 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from ..exceptions import KernelError, ParameterError
 from ..kernel import kernel
-from ..systems.model import DerivedParameters
-from ..systems.nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
-from ..systems.wmr import WMRParameters
-from ..systems.wmr import nf_coefficients as wmr_nf_coefficients
-from .bsmc import (
-    ESTIMATE_SIGNALS,
-    GAIN_NAMES,
-    BSMCGains,
-    bsmc_terms,
-    clip_torque,
-    estimate_to_normal,
-)
-from .compiled import BlockKernels, compiled_block
-from .estimators import (
-    ESTIMATOR_INPUTS,
-    HGO_GAIN_NAMES,
-    HGO_PREFIX,
-    HGO_STATES,
-    estimate_output,
-    hgo_initial_state,
-    hgo_injection,
-    validate_hgo_gains,
-)
-from .plant import BODY_SPEEDS
-from .references import REF_SIGNALS
+from .model import BODY_SPEEDS, DerivedParameters
+from .nonholonomic import NonholonomicSystem, NormalForm, NormalFormTerms
+from .wmr import nf_coefficients as wmr_nf_coefficients
+from .wmr import pose_coordinates
 
-__all__ = ["DerivedModel", "derived_plant", "output_kernel", "pose_index",
-           "derived_bsmc_controller", "derived_hgo_estimator", "system_params",
-           "CONTROLLER_OUTPUTS", "generate_kernel", "plant_kernels"]
+__all__ = ["DerivedModel", "plant_kernels", "output_kernel", "pose_index", "body_speed_names",
+           "system_params", "generate_kernel", "kernel_inline"]
 
-#: Outputs of :func:`derived_bsmc_controller` (those of ``bsmc_controller``).
-CONTROLLER_OUTPUTS = ("tau_r", "tau_l", "s1", "z", "s2", "D", "c1_margin")
-_DIAGNOSTICS = [0, 1, 2, 3, 10]  # s1, z, s2, D, c1_margin in bsmc.TERM_NAMES
 # β̄0 counts as singular where |det β̄0| <= this times max|β̄0 ij|² (scale-free).
 _BETA_RCOND = 1e-12
-# estimate_output maps ẑ to [x̂, ŷ, θ̂, v̂, ω̂] through wheel speeds and back, so
-# the parameters cancel; any valid WMR vector serves.
-_ANY_WMR = WMRParameters().array
+
+
+def estimate_to_normal(est) -> np.ndarray:
+    """``[x, y, θ, v, ω]`` to ``z = [η1, θ, ξ1,2, ξ2,1, ξ2,2]`` (for every system of the class)."""
+    x, y, th, v, w = (float(e) for e in est[:5])
+    eta, xi21 = pose_coordinates(x, y, th)
+    return np.array((eta, th, w, xi21, v - w * eta))
 
 
 def _zero(expr) -> bool:
@@ -159,7 +129,7 @@ def generate_source(name: str, args, exprs) -> str:
 
 def generate_kernel(name: str, args, exprs):
     """:func:`generate_source`, executed and compiled with numba (in memory, uncached)."""
-    namespace = {"math": math, "np": np, "__name__": "nhcontrol.blocks.generic.<generated>"}
+    namespace = {"math": math, "np": np, "__name__": "nhcontrol.systems.derived.<generated>"}
     exec(compile(generate_source(name, args, exprs), f"<{name}>", "exec"), namespace)
     fn = namespace[name]
     fn.__qualname__ = f"<generated>.{name}"
@@ -196,13 +166,7 @@ def solve_small(a, b):
 
 
 
-@kernel
-def _hgo_out(t, x, u, p):
-    """Output kernel of the derived HGO: ``estimate_output`` (parameters cancel)."""
-    return estimate_output(x[:5], _ANY_WMR)
-
-
-def plant_kernels(system: NonholonomicSystem) -> BlockKernels:
+def plant_kernels(system: NonholonomicSystem):
     """The kernels of :func:`derived_plant` for ``system`` (generated once per system).
 
     ``rhs(t, x, u, p)``: ``[q̇, N⁻¹ (B̄ (τ − τd) − F ϖ)]`` (Eq. 10), ``u = [τ, τd]``,
@@ -300,10 +264,6 @@ def _finite_check(label: str, names: Sequence[str]):
         return p
     return check
 
-
-# --------------------------------------------------------------------------
-# the derived model in the BSMC's coordinates
-# --------------------------------------------------------------------------
 
 class DerivedModel:
     """A derived normal form seen through the BSMC's estimate ``[x, y, θ, v, ω]``.
@@ -502,288 +462,3 @@ class DerivedModel:
                              "feedback linearization undefined (outside the class here)")
         return np.array([beta[1, 1] * b[0] - beta[0, 1] * b[1],
                          beta[0, 0] * b[1] - beta[1, 0] * b[0]]) / det
-
-
-# --------------------------------------------------------------------------
-# blocks
-# --------------------------------------------------------------------------
-
-def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
-                  inputs: Sequence[str] = ("tau_r", "tau_l"),
-                  disturbances: Sequence[str] = ("taud_r", "taud_l"),
-                  prefix: str = "plant_", compiled: bool = True,
-                  pose: Sequence[sp.Symbol] | None = None) -> ct.NonlinearIOSystem:
-    """Any system of the class (Eq. 10) as a ``NonlinearIOSystem``.
-
-    Parameters
-    ----------
-    system : NonholonomicSystem
-    params : array_like, optional
-        True parameter values in ``system.params`` order (default
-        ``system.nominal``); block params ``plant_<name>``.
-    inputs, disturbances : sequence of str
-        Names of the n − m control and disturbance torques (τ − τd enters).
-    compiled : bool
-        True (default): the block carries numba kernels generated from the
-        sympy expressions (:func:`plant_kernels`), so it runs on the fast
-        path; False: the lambdified NumPy model (``system.rhs()``), for
-        reference.
-    pose : three symbols of ``system.q``, optional
-        The pose ``(x, y, θ)`` (default the first three coordinates).
-
-    Returns
-    -------
-    control.NonlinearIOSystem
-        States named after ``system.x``; outputs the states, then the body
-        speeds ``v = ẋ cos θ + ẏ sin θ`` and ``ω = θ̇`` at the true
-        parameters (a state named ``v`` or ``omega`` must be that speed).
-
-    Raises
-    ------
-    ValueError
-        If a state named ``v`` or ``omega`` is not the body speed of that name.
-    """
-    if len(inputs) != system.k or len(disturbances) != system.k:
-        raise ValueError(f"{system.name} has {system.k} inputs: give {system.k} input and "
-                         f"disturbance names, got {list(inputs)}, {list(disturbances)}")
-    prm0 = system_params(system, params, prefix)
-    names, default = list(prm0), np.array(list(prm0.values()))
-    states = [str(s) for s in system.x]
-    outputs = states + body_speed_names(system)
-    _check_named_speeds(system, pose, default)
-    if compiled:
-        kernels = BlockKernels(out=output_kernel(system, pose), rhs=plant_kernels(system),
-                               params=tuple(names), feedthrough=False)
-        return compiled_block(kernels, inputs=[*inputs, *disturbances], outputs=outputs,
-                              states=states, params=prm0, name=name,
-                              validate=_finite_check(f"block {name!r}", names))
-    f, k = system.rhs(), system.k
-    speeds = _speeds_fn(system, pose)
-
-    def updfcn(t, x, u, prm):
-        return f(x, u[:k], u[k:], _vector(prm, names, default))
-
-    def outfcn(t, x, u, prm):
-        return np.concatenate([x, speeds(x, _vector(prm, names, default))])
-
-    return ct.nlsys(updfcn, outfcn, name=name, states=states, outputs=outputs,
-                    inputs=[*inputs, *disturbances], params=prm0)
-
-
-def _speeds_fn(system: NonholonomicSystem, pose=None):
-    """NumPy form of the body-speed outputs of :func:`output_kernel`."""
-    ix, iy, ith = pose_index(system, pose)
-    extra = body_speed_names(system)
-
-    def speeds(x, p):
-        qdot = system.reduced_terms(x, p)[0]
-        v = qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith])
-        return np.array([{"v": v, "omega": qdot[ith]}[n] for n in extra], dtype=float)
-    return speeds
-
-
-def _check_named_speeds(system: NonholonomicSystem, pose, p) -> None:
-    """A state named ``v`` or ``omega`` must equal that body speed (at generic states)."""
-    states = [str(s) for s in system.x]
-    named = [n for n in BODY_SPEEDS if n in states]
-    if not named:
-        return
-    ix, iy, ith = pose_index(system, pose)
-    rng = np.random.default_rng(0)
-    for x in rng.uniform(-1.0, 1.0, (4, len(states))):
-        qdot = system.reduced_terms(x, p)[0]
-        speed = {"v": qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith]),
-                 "omega": qdot[ith]}
-        for n in named:
-            if not np.isclose(x[states.index(n)], speed[n], rtol=1e-9, atol=1e-12):
-                raise ValueError(f"{system.name}: its state {n!r} is not the body speed "
-                                 f"{n} (plants output v and omega); rename that coordinate")
-
-
-def _model_kernel(model: DerivedModel, what: str):
-    """The block kernels of a model, made (and compiled) once per model."""
-    fns = model.compiled()
-    if what in fns:
-        return fns[what]
-    terms, qdot = fns["terms"], fns["qdot"]
-    if what == "state_out":
-        ix, iy, ith = model._index
-
-        @kernel_inline
-        def state_out(t, x, u, p):
-            qd = qdot(u, p)
-            th = u[ith]
-            out = np.empty(5)
-            out[0], out[1], out[2] = u[ix], u[iy], th
-            out[3] = qd[ix] * math.cos(th) + qd[iy] * math.sin(th)
-            out[4] = qd[ith]
-            return out
-        fn = state_out
-    elif what == "ctrl_out":
-        ng = len(GAIN_NAMES)
-
-        @kernel_inline
-        def ctrl_out(t, x, u, p):
-            est = u[:5]
-            g = p[:ng]
-            bt = bsmc_terms(est, u[5:], g)
-            tau = derived_torque(bt[8], bt[9], terms(estimate_to_normal(est), p[ng:]))
-            clip_torque(tau, g[10])
-            out = np.empty(7)
-            out[0], out[1] = tau[0], tau[1]
-            out[2], out[3], out[4], out[5], out[6] = bt[0], bt[1], bt[2], bt[3], bt[10]
-            return out
-        fn = ctrl_out
-    elif what == "hgo_rhs":
-        ng = len(HGO_GAIN_NAMES)
-
-        @kernel_inline
-        def hgo_rhs(t, x, u, p):
-            tm = terms(x, p[ng:])
-            inj = hgo_injection(x, u[:3], p[:ng])
-            # ξ̇i2 = ᾱi + Γ̄i + β̄i τ (τd = 0 in the nominal model)
-            out = np.empty(5)
-            out[0] = x[2] * x[3] + inj[0]
-            out[1] = x[2] + inj[1]
-            out[2] = tm[0] + tm[2] + tm[4] * u[3] + tm[5] * u[4] + inj[2]
-            out[3] = x[4] + inj[3]
-            out[4] = tm[1] + tm[3] + tm[6] * u[3] + tm[7] * u[4] + inj[4]
-            return out
-        fn = hgo_rhs
-    else:
-        raise KeyError(what)
-    fns[what] = fn
-    return fn
-
-
-@kernel
-def derived_torque(u1, u2, tm):
-    """τ = β̄⁻¹ (u − ᾱ − Γ̄) from ``tm = [ᾱ, Γ̄, β̄ row-major]`` (Cramer's rule, 2×2).
-
-    Raises ValueError where β̄ is singular (the test of
-    :meth:`DerivedModel.linearizing_torque`).
-    """
-    b0 = u1 - tm[0] - tm[2]
-    b1 = u2 - tm[1] - tm[3]
-    det = tm[4] * tm[7] - tm[5] * tm[6]
-    big = max(max(abs(tm[4]), abs(tm[5])), max(abs(tm[6]), abs(tm[7])))
-    if abs(det) <= _BETA_RCOND * big * big:  # (NaN passes through)
-        raise ValueError("derived model: decoupling matrix beta is singular; feedback "
-                         "linearization undefined (outside the class here)")
-    tau = np.empty(2)
-    tau[0] = (tm[7] * b0 - tm[5] * b1) / det
-    tau[1] = (tm[4] * b1 - tm[6] * b0) / det
-    return tau
-
-
-def derived_bsmc_controller(model: DerivedModel, gains: BSMCGains | None = None, nominal=None,
-                            name: str = "controller",
-                            compiled: bool = True) -> ct.NonlinearIOSystem:
-    """The BSMC of ``bsmc.py`` on a derived model.
-
-    u = ``bsmc_terms(est, ref, g)[u1, u2]`` (the same kernel as
-    :func:`~nhcontrol.blocks.bsmc.bsmc_controller`), then
-    τ = β̄0⁻¹ (u − ᾱ − Γ̄0) with the derived nominal terms, saturated per
-    wheel at ``gains.tau_max``.
-
-    Parameters
-    ----------
-    model : DerivedModel
-    gains : BSMCGains, optional
-        Default the paper's tracking gains; params ``bsmc_k1`` ….
-    nominal : array_like, optional
-        The nominal parameters (default ``system.nominal``); params ``ctrl_<name>``.
-    compiled : bool
-        True (default): one numba kernel (``bsmc_terms``, then the generated
-        terms); False: the lambdified NumPy form, for reference.
-
-    Returns
-    -------
-    control.NonlinearIOSystem
-        Inputs ``x_hat … omega_hat`` and :data:`REF_SIGNALS`; outputs
-        :data:`CONTROLLER_OUTPUTS`.
-    """
-    gains = gains or BSMCGains()
-    g0 = gains.array
-    prm0 = system_params(model.system, nominal, "ctrl_")
-    names, default = list(prm0), np.array(list(prm0.values()))
-    gain_names = ["bsmc_" + n for n in GAIN_NAMES]
-    n_est = len(ESTIMATE_SIGNALS)
-    params = {**gains.to_params(), **prm0}
-    inputs = list(ESTIMATE_SIGNALS + REF_SIGNALS)
-    if compiled:
-        ng, finite = len(gain_names), _finite_check(f"block {name!r}", names)
-
-        def check(p):
-            return np.concatenate([BSMCGains(*p[:ng]).array, finite(p[ng:])])
-        kernels = BlockKernels(out=_model_kernel(model, "ctrl_out"),
-                               params=(*gain_names, *names))
-        return compiled_block(kernels, inputs=inputs, outputs=CONTROLLER_OUTPUTS,
-                              params=params, validate=check, name=name)
-
-    def outfcn(t, x, u, prm):
-        g = _vector(prm, gain_names, g0)
-        est = np.ascontiguousarray(u[:n_est], dtype=float)
-        terms = bsmc_terms(est, np.ascontiguousarray(u[n_est:], dtype=float), g)
-        tau = model.linearizing_torque(terms[8:10], estimate_to_normal(est),
-                                       _vector(prm, names, default))
-        return np.concatenate((np.clip(tau, -g[10], g[10]), terms[_DIAGNOSTICS]))
-
-    return ct.nlsys(None, outfcn, name=name, inputs=inputs,
-                    outputs=list(CONTROLLER_OUTPUTS), params=params)
-
-
-def derived_hgo_estimator(model: DerivedModel, h11: float = 2.0, h12: float = 3.0,
-                          h21: float = 6.0, h22: float = 11.0, eps1: float = 0.01,
-                          eps2: float = 0.01, L_eta: float = 5.0, *, p0=None,
-                          xhat0: Sequence[float] = (0.0, 0.0, math.radians(57.0)),
-                          name: str = "estimator", compiled: bool = True) -> ct.NonlinearIOSystem:
-    """The full-order HGO of Eq. 72 with the derived nominal model.
-
-    ``ż̂ = model.nf_rhs(ẑ, τ, 0, p0) + hgo_injection(ẑ, y, gains)``; signals,
-    states, gains (params ``hgo_h11 …``), initial state and output map are
-    those of :func:`~nhcontrol.blocks.estimators.hgo_estimator`, the nominal
-    model travels as params ``hgo_<name>``. ``compiled=True`` (default): one
-    numba kernel (the generated terms plus ``hgo_injection``); False: the
-    lambdified NumPy form, for reference.
-
-    Returns
-    -------
-    control.NonlinearIOSystem
-        ``sys.initial_state`` holds the normal-form image of ``xhat0``.
-    """
-    gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
-    prm0 = system_params(model.system, p0, HGO_PREFIX)
-    names, default = list(prm0), np.array(list(prm0.values()))
-    gain_names = [HGO_PREFIX + k for k in HGO_GAIN_NAMES]
-    params = {k: float(v) for k, v in zip(gain_names, gains)} | prm0
-
-    if compiled:
-        ng, finite = len(gain_names), _finite_check(f"block {name!r}", names)
-
-        def check(p):
-            return np.concatenate([validate_hgo_gains(*p[:ng]), finite(p[ng:])])
-        kernels = BlockKernels(out=_hgo_out, rhs=_model_kernel(model, "hgo_rhs"),
-                               params=tuple(params), feedthrough=False)
-        sys = compiled_block(kernels, inputs=ESTIMATOR_INPUTS, outputs=ESTIMATE_SIGNALS,
-                             states=HGO_STATES, params=params, validate=check, name=name)
-        sys.initial_state = hgo_initial_state(xhat0)
-        return sys
-
-    def gains_of(prm):
-        g = _vector(prm, gain_names, gains)
-        return g if g is gains or np.array_equal(g, gains) else validate_hgo_gains(*g)
-
-    def updfcn(t, zh, u, prm):
-        tau = np.asarray(u[3:5], float)
-        return (model.nf_rhs(zh, tau, np.zeros(2), _vector(prm, names, default))
-                + hgo_injection(zh, u[:3], gains_of(prm)))
-
-    sys = ct.nlsys(updfcn, lambda t, zh, u, prm: estimate_output(
-        np.ascontiguousarray(zh, dtype=float), _ANY_WMR), name=name,
-        inputs=list(ESTIMATOR_INPUTS), states=list(HGO_STATES),
-        outputs=list(ESTIMATE_SIGNALS), params=params)
-    # the normal-form image of a pose guess is the same for every compatible
-    # system (η1, θ, ξ21 from the pose, ξ12 = ω, ξ22 = v − ω η1)
-    sys.initial_state = hgo_initial_state(xhat0)
-    return sys
