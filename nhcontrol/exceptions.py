@@ -9,7 +9,28 @@ __all__ = ["SimulationError", "ConditionWarning", "RegistryError", "ParameterErr
 
 
 class SimulationError(RuntimeError):
-    """A run that diverged, hit a singularity or that the solver gave up on."""
+    """A run that diverged, hit a singularity or that the solver gave up on.
+
+    Attributes
+    ----------
+    outcome : nhcontrol.outcomes.Outcome or None
+        Why it ended (:mod:`nhcontrol.outcomes`); read it, not the message.
+    t : float or None
+        When it stopped [s].
+    state : array or None
+        The loop's state there.
+    """
+
+    def __init__(self, message: str = "", *, outcome=None, t=None, state=None):
+        super().__init__(message)
+        self.outcome, self.t, self.state = outcome, t, state
+
+    def __reduce__(self):  # keeps its attributes through pickling (process workers)
+        return (_rebuild, (type(self), str(self), self.outcome, self.t, self.state))
+
+
+def _rebuild(cls, message, outcome, t, state):
+    return cls(message, outcome=outcome, t=t, state=state)
 
 
 class ConditionWarning(UserWarning):

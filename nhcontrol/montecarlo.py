@@ -23,8 +23,9 @@ parameters given as ``params`` overrides: the same table, much slower, and on
 threads only (its blocks do not pickle).
 
 Finished work is kept. A draw that fails is one row with its ``status``
-(:data:`OUTCOMES`: the step size collapsed, the position left the box, NaN in
-the state, the work budget spent, an exception, a dead worker) and its metric
+(:class:`nhcontrol.outcomes.Outcome`: the step size collapsed, the position left the
+box, NaN in the state, the work budget spent, a block that failed, an exception, a
+dead worker) and its metric
 columns NaN; the summary's ``failures`` gives each failed draw's cause in
 words. A chunk whose task fails as a whole (a process worker that dies) is
 run once more, on the same executor or, if that broke, in a fresh process;
@@ -55,33 +56,28 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .fast import FastLoop, fast_loop, integrate, signals, step_samples
+from .fast import FastLoop, check_overrides, fast_loop, integrate, signals, step_samples
 from .metrics import metrics
-from .sampled import sample_grid
+from .outcomes import LABELS, Outcome, outcome
 from .response import versions
-from .exceptions import KernelError, SimulationError
+from .exceptions import KernelError, ParameterError, SimulationError
 from .io import _fault_point, atomic_path, result_set
-from .simulate import build, run_loop
-from .checks import check_memory, number, output_times, pose, seed as check_seed
-from .checks import solver_options, whole
+from .run import RUN_DEFAULTS, run
+from .simulate import build
+from .checks import check_memory, number, output_times, overrides as check_params, pose
+from .checks import seed as check_seed, solver_options, whole
 from .spec import resolve
 from .systems.wmr import PARAMETER_NAMES, WMRParameters, wheel_to_body
 
-__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "run_chunk", "PERCENTILES",
-           "OUTCOMES"]
+__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "run_chunk", "PERCENTILES"]
 
 #: Percentiles reported in the summary.
 PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
 #: Columns of a draw's inputs, first in the table.
 DRAW_COLUMNS = ("draw",) + PARAMETER_NAMES + ("dist_phase",)
-#: Outcome columns: 1 if the draw did not finish, its :data:`OUTCOMES` code, the time
-#: it stopped [s], the solver's right-hand sides.
+#: Outcome columns: 1 if the draw did not finish, its :class:`~nhcontrol.outcomes.Outcome`
+#: code, the time it stopped [s], the solver's right-hand sides.
 STATUS_COLUMNS = ("diverged", "status", "t_stop", "nfev")
-#: A draw's ``status``: the compiled integrator's codes (:data:`nhcontrol.fast.STATUS`), then
-#: a Python exception in the draw, and a chunk lost twice with its worker.
-OUTCOMES = {0: "ok", 1: "step size collapsed", 2: "position left the box",
-            3: "NaN in the state", 4: "work budget spent", 5: "exception", 6: "worker died"}
-EXCEPTION, LOST = 5, 6
 #: The stored traces (``traces.npz`` and :attr:`MonteCarloResult.traces`).
 TRACE_SIGNALS = ("x", "y", "position_error", "heading_error")
 
@@ -114,6 +110,8 @@ class ChunkTask:
     tolerances: tuple
     transient: float
     trace_stride: int
+    #: The study's own ``params=`` overrides (a loop on python-control; compiled: in ``base``).
+    params: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -129,56 +127,24 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _run_compiled(task, plant, params):
-    """One draw on the fast path: outputs (with v, ω), their labels, outcome."""
-    fl = task.base.with_params(params)
-    if "dt" in fl.settings:
-        sig, status, t_stop, nfev = _run_sampled_draw(fl, task)
-    else:
-        states, status, t_stop, counts = integrate(fl, task.timepts, *task.tolerances)
-        sig, nfev = signals(fl, task.timepts, states), counts[0]
-    idx = {name: k for k, name in enumerate(fl.output_labels)}
-    v, w = wheel_to_body(sig[idx["omega_r"]], sig[idx["omega_l"]], plant)
-    return np.vstack([sig, v, w]), [*fl.output_labels, "v", "omega"], status, t_stop, nfev
-
-
-def _run_sampled_draw(fl, task):
-    """A sampled-data draw: its outputs on the metric times, status as :func:`integrate`'s."""
-    steps, keep = sample_grid(task.timepts, fl.settings["dt"])
-    states, out, bad, _ = step_samples(fl, steps, task.tolerances[3], progress=False)
-    per_sample = 4 * fl.settings["substeps"]  # right-hand sides: RK4's four stages a substep
-    if bad < 0:
-        return out[:, keep], 0, float(steps[-1]), per_sample * steps.size
-    status = 2 if np.all(np.isfinite(states[bad])) else 3  # beyond the box, or NaN
-    return out[:, keep], status, float(steps[bad]), per_sample * bad
-
-
-def _run_python_control(task, plant, params):
-    """One draw of a loop without kernels, on python-control (threads only)."""
-    rtol, atol, max_step, bound = task.tolerances
-    labels = [*task.base.loop.output_labels, "v", "omega"]
-    try:
-        resp = run_loop(task.base, task.timepts, method="LSODA", rtol=rtol, atol=atol,
-                        max_step=max_step, bound=bound, params=params)
-    except SimulationError as exc:
-        text = str(exc)  # python-control's run says which way it failed in words
-        status = 2 if "box" in text else 3 if "NaN" in text else 1
-        return np.full((len(labels), task.timepts.size), np.nan), labels, status, np.nan, np.nan
-    return resp.outputs, labels, 0, float(task.timepts[-1]), np.nan
-
-
 def _one_draw(task: ChunkTask, plant: np.ndarray, phase: float, overrides: np.ndarray):
-    """Simulate one draw; metrics (nhcontrol.metrics on the response) and traces."""
-    params = dict(zip(task.override_names, overrides)) | {"dist_phase": phase}
-    run = _run_compiled if isinstance(task.base, FastLoop) else _run_python_control
-    sig, labels, status, t_stop, nfev = run(task, plant, params)
-    row = _outcome(status, t_stop, nfev)
+    """Simulate one draw (:func:`nhcontrol.run.run`); metrics (nhcontrol.metrics) and traces."""
+    params = {**task.params, **dict(zip(task.override_names, overrides)), "dist_phase": phase}
+    rtol, atol, max_step, bound = task.tolerances
+    compiled = isinstance(task.base, FastLoop)
+    ran = run(task.base, task.timepts, method=None if compiled else "LSODA", rtol=rtol,
+              atol=atol, max_step=max_step, bound=bound, params=params, progress=False,
+              partial=True)
+    sig, labels = ran.outputs, ran.output_labels
     idx = {name: k for k, name in enumerate(labels)}
-    if status == 0:
+    v, w = wheel_to_body(sig[idx["omega_r"]], sig[idx["omega_l"]], plant)
+    sig, labels = np.vstack([sig, v, w]), [*labels, "v", "omega"]
+    row = _outcome(ran.outcome, ran.t_stop, ran.nfev)
+    if ran.ok:
         resp = SimpleNamespace(time=task.timepts, output_labels=labels, outputs=sig)
         row.update(metrics(resp, transient=task.transient))
     else:
-        row["cause"] = f"{OUTCOMES.get(status, status)} at t = {t_stop:.4g} s"
+        row["cause"] = f"{ran.outcome.label} at t = {ran.t_stop:.4g} s"
     err = np.hypot(sig[idx["x"]] - sig[idx["x_ref"]], sig[idx["y"]] - sig[idx["y_ref"]])
     head = np.abs(_wrap(sig[idx["theta"]] - sig[idx["theta_ref"]]))
     coarse = slice(None, None, task.trace_stride)
@@ -207,7 +173,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         try:
             row, tr = _one_draw(task, plant, phase, over)
         except Exception as exc:  # noqa: BLE001 - one draw's failure, kept as its row
-            row = _outcome(EXCEPTION) | {"cause": f"{type(exc).__name__}: {exc}"}
+            what = getattr(exc, "outcome", None) or Outcome.EXCEPTION  # a kernel's fault
+            row = _outcome(what, getattr(exc, "t", None) or np.nan) | {
+                "cause": f"{type(exc).__name__}: {exc}"}
             tr = _no_traces(task)
         rows.append(row)
         traces.append(tr)
@@ -216,8 +184,8 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
 
 def _lost_chunk(task: ChunkTask, exc: BaseException) -> ChunkResult:
     """The draws of a chunk that failed twice as a whole, recorded as failed."""
-    cause = f"{OUTCOMES[LOST]}: {type(exc).__name__}: {exc}".rstrip(": ")
-    rows = [_outcome(LOST) | {"cause": cause} for _ in task.indices]
+    cause = f"{Outcome.LOST.label}: {type(exc).__name__}: {exc}".rstrip(": ")
+    rows = [_outcome(Outcome.LOST) | {"cause": cause} for _ in task.indices]
     return ChunkResult(task.indices, rows, np.array([_no_traces(task) for _ in task.indices]))
 
 
@@ -230,7 +198,7 @@ class MonteCarloResult:
     table : dict of str to array
         One entry per draw: ``draw``, the true ``r, m, L, d, I``,
         ``dist_phase``, ``diverged`` (1: did not finish), ``status``
-        (:data:`OUTCOMES`), ``t_stop`` [s], ``nfev`` and the metrics of
+        (:class:`~nhcontrol.outcomes.Outcome`), ``t_stop`` [s], ``nfev`` and the metrics of
         :func:`nhcontrol.metrics.metrics` (NaN for a failed draw): the same
         columns whatever the outcome.
     summary : dict
@@ -314,20 +282,13 @@ def _check_memory(n, spec, timepts, stride, workers):
                  "fewer draws, a shorter t_final or a longer dt")
 
 
-def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
-               estimator: str = "hgo", seed: int = 0, executor: Executor | None = None,
-               chunk_size: int | None = None, *, controller: str = "bsmc",
-               t_final: float | None = None, disturbance: bool = True,
-               workers: int | None = None, progress: bool | None = None, out=None,
-               dt: float = 0.01, trace_dt: float = 0.1, rtol: float = 1e-6,
-               atol: float = 1e-8, max_step: float = 0.01, bound: float = 1e3,
-               system: str = "wmr", traces: bool = False, actuator: str | None = None,
-               actuator_params: dict | None = None, robot: str | None = None,
-               sample_time: float | None = None, delay: float | None = None,
-               noise: float = 0.0, pose_rate: float | None = None,
-               pose_latency: float | None = None, pose_dropout: float | None = None,
-               encoder_counts: int | None = None,
-               discretization: str | None = None) -> MonteCarloResult:
+def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str = "hgo",
+               seed: int = 0, executor: Executor | None = None, chunk_size: int | None = None,
+               *, workers: int | None = None, progress: bool | None = None, out=None,
+               dt: float | None = None, trace_dt: float = 0.1, rtol: float | None = None,
+               atol: float | None = None, max_step: float | None = None,
+               bound: float | None = None, traces: bool = False, params: dict | None = None,
+               **settings) -> MonteCarloResult:
     """Monte Carlo robustness study of the closed loop on the fast path.
 
     Parameters
@@ -350,12 +311,6 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
         thread pool of ``workers`` threads.
     chunk_size : int, optional
         Draws per task (default: about four tasks per worker, at most 50).
-    controller : str
-        A registered controller.
-    t_final : float, optional
-        Horizon [s] (default: the scenario's, 30 s for the circle).
-    disturbance : bool
-        Apply τd (its phase is drawn).
     workers : int, optional
         Threads of the default executor (default: the CPU count; 1 runs in
         this thread).
@@ -367,20 +322,27 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
     dt, trace_dt : float
         Sample time of the metrics [s]; of the stored traces (envelopes) [s].
     rtol, atol, max_step, bound
-        Integrator settings, as for :func:`nhcontrol.simulate.simulate`.
-    system : str
-        A registered system (:data:`nhcontrol.SYSTEMS`).
+        Integrator settings, as for :func:`nhcontrol.simulate.simulate`
+        (defaults :data:`nhcontrol.run.RUN_DEFAULTS`).
     traces : bool
         With ``out``: also write the per-draw traces, ``traces.npz``.
-    actuator, actuator_params, robot
-        The actuator between the torque command and the wheels, and a real
-        robot's preset (:func:`nhcontrol.spec.resolve`); the draws scale the
-        robot's parameters.
-    sample_time, delay, noise, pose_rate, pose_latency, pose_dropout, encoder_counts, discretization
-        The digital controller and its sensors (:func:`nhcontrol.simulate.simulate`):
-        each draw then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
-        Every draw sees the same noise sequence (seed 0), so the draws
-        differ by their parameters and phase alone.
+    params : dict, optional
+        Overrides of the loop's block params, as for :func:`nhcontrol.simulate`
+        (not those a draw sets: the true plant's and ``dist_phase``).
+    **settings
+        The loop, as for :func:`nhcontrol.simulate` (:func:`nhcontrol.spec.resolve`):
+        ``system``, ``controller``, ``t_final``, ``disturbance`` (its phase is
+        drawn), ``gains``, ``estimator_gains``, ``nominal`` (the draws scale
+        it), ``tau_max``, ``eps``, ``x0``, ``xhat0``, ``actuator``,
+        ``actuator_params``, ``robot`` (the draws scale the robot's
+        parameters), and the digital controller and its sensors
+        (``sample_time``, ``delay``, ``noise``, ``pose_rate``, ``pose_latency``,
+        ``pose_dropout``, ``encoder_counts``, ``discretization``): each draw
+        then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
+        Every draw sees the same noise sequence (seed 0), so the draws differ
+        by their parameters and phase alone. The true parameters are the
+        draws', so ``uncertainty`` here is the draws' half-width and ``seed``
+        their root seed.
 
     Returns
     -------
@@ -395,28 +357,25 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference: str = "circle",
     KernelError
         If a block of the loop has no compiled kernel (the error names it).
     """
+    dt = RUN_DEFAULTS["dt"] if dt is None else dt
     _validate(n, uncertainty, seed, chunk_size, executor, workers, dt, trace_dt)
+    tolerances = tuple(RUN_DEFAULTS[k] if v is None else v for k, v in
+                       (("rtol", rtol), ("atol", atol), ("max_step", max_step), ("bound", bound)))
     with (result_set(out, command="montecarlo", names=_files(traces)) if out is not None
           else nullcontext()) as rs:
-        result = _study(n, uncertainty, reference, estimator, seed, executor, chunk_size,
-                        controller, t_final, disturbance, workers, progress, dt, trace_dt,
-                        (rtol, atol, max_step, bound), system,
-                        dict(actuator=actuator, actuator_params=actuator_params, robot=robot,
-                             sample_time=sample_time, delay=delay, noise=noise,
-                             pose_rate=pose_rate, pose_latency=pose_latency,
-                             pose_dropout=pose_dropout, encoder_counts=encoder_counts,
-                             discretization=discretization))
+        result = _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt,
+                        trace_dt, tolerances, check_params(params),
+                        dict(settings, reference=reference, estimator=estimator))
         if rs is not None:
             result.write_into(rs, traces)
     return result
 
 
-def _study(n, uncertainty, reference, estimator, seed, executor, chunk_size, controller,
-           t_final, disturbance, workers, progress, dt, trace_dt, tolerances, system, extras):
+def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, trace_dt,
+           tolerances, params, settings):
     """The study of :func:`montecarlo` (its arguments checked), without the files."""
     # the nominal loop, resolved once; each draw then sets the true parameters and the phase
-    spec = resolve(reference, controller, estimator, uncertainty=0.0, disturbance=disturbance,
-                   t_final=t_final, system=system, **extras)
+    spec = resolve(**settings, uncertainty=0.0)
     t_final = spec.t_final
     timepts = output_times(t_final, dt)
     tolerances = solver_options(*tolerances, t_final)
@@ -428,35 +387,41 @@ def _study(n, uncertainty, reference, estimator, seed, executor, chunk_size, con
     _check_memory(n, spec, timepts, stride, 1 if executor is None and workers == 1 else
                   max(workers, 2))
     setup = build(spec)
+    params = check_overrides(setup.loop, params)
+    drawn = sorted(set(params) & {*spec.truth_params(spec.true), "dist_phase"})
+    if drawn:
+        raise ParameterError(f"params {drawn} are set by each draw (the true plant and the "
+                             f"disturbance phase); give the nominal parameters instead")
     try:
-        base = fast_loop(setup)
+        base = fast_loop(setup, params)
     except KernelError:  # a block without kernels: python-control, on threads
         if executor is not None and not isinstance(executor, ThreadPoolExecutor):
             raise
         base = setup
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
     tasks = _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances,
-                   min(5.0, t_final / 2), stride)
+                   min(5.0, t_final / 2), stride, {} if isinstance(base, FastLoop) else params)
 
     start = time.perf_counter()
     results = _run_tasks(tasks, executor, workers, n, progress)
     wall = time.perf_counter() - start
 
     table, traces = _assemble(tasks, results)
-    settings = dict(n=n, uncertainty=uncertainty, system=system, reference=reference,
-                    estimator=estimator, method="fast" if isinstance(base, FastLoop) else "LSODA",
-                    controller=controller, seed=seed, t_final=t_final, disturbance=disturbance,
-                    chunk_size=chunk_size, rtol=tolerances[0], atol=tolerances[1],
-                    max_step=tolerances[2], bound=tolerances[3], dt=dt, trace_dt=trace_dt,
-                    executor=type(executor).__name__ if executor is not None else
-                    f"ThreadPoolExecutor({workers})" if workers > 1 else "serial", **extras)
-    summary = _summary(table, settings, wall, _failures(tasks, results))
+    loop = {k: v for k, v in spec.settings(params, setup.loop).items()
+            if k not in ("uncertainty", "true", "seed")}
+    run_settings = dict(n=n, uncertainty=uncertainty, seed=seed, noise_seed=spec.seed,
+                        method="fast" if isinstance(base, FastLoop) else "LSODA",
+                        chunk_size=chunk_size, rtol=tolerances[0], atol=tolerances[1],
+                        max_step=tolerances[2], bound=tolerances[3], dt=dt, trace_dt=trace_dt,
+                        executor=type(executor).__name__ if executor is not None else
+                        f"ThreadPoolExecutor({workers})" if workers > 1 else "serial")
+    summary = _summary(table, {**loop, **run_settings}, wall, _failures(tasks, results))
     reference_xy = _reference_path(base, timepts[::stride])
     return MonteCarloResult(table, summary, timepts[::stride], traces, reference_xy)
 
 
 def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, transient,
-           stride) -> list[ChunkTask]:
+           stride, params) -> list[ChunkTask]:
     draws = [_draw(seed, i, uncertainty, spec.nominal) for i in range(n)]
     plants = np.array([d[0].array for d in draws])
     phases = np.array([d[1] for d in draws])
@@ -465,7 +430,7 @@ def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, tr
     values = np.array([[t[k] for k in names] for t in truth])
     return [ChunkTask(base, np.arange(i, min(i + chunk_size, n)), plants[i:i + chunk_size],
                       phases[i:i + chunk_size], names, values[i:i + chunk_size], timepts,
-                      tolerances, transient, stride)
+                      tolerances, transient, stride, params)
             for i in range(0, n, chunk_size)]
 
 
@@ -586,7 +551,7 @@ def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
 
 def _failures(tasks, results) -> list[dict]:
     """Each failed draw: its index, status and cause in words."""
-    return [{"draw": int(i), "status": OUTCOMES[int(row["status"])], "cause": row["cause"]}
+    return [{"draw": int(i), "status": outcome(row["status"]).label, "cause": row["cause"]}
             for task, res in zip(tasks, results) for i, row in zip(task.indices, res.rows)
             if row["status"] != 0]
 
@@ -604,7 +569,7 @@ def _summary(table, settings, wall, failures=()) -> dict:
     n = int(table["draw"].size)
     codes = table["status"].astype(int)
     return dict(settings=settings, n_draws=n, n_diverged=int((~ok).sum()),
-                outcomes={name: int((codes == c).sum()) for c, name in OUTCOMES.items()},
+                outcomes={name: int((codes == c).sum()) for c, name in LABELS.items()},
                 failures=list(failures), versions=versions(), wall_time_s=wall,
                 draws_per_s=n / wall if wall > 0 else None, percentiles=stats)
 

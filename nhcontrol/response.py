@@ -8,6 +8,7 @@ import importlib.metadata
 import control as ct
 import numpy as np
 
+from .outcomes import describe_state
 from .systems.wmr import wheel_to_body
 
 __all__ = ["ClosedLoopResponse", "closed_loop_response", "describe_state", "versions"]
@@ -38,11 +39,6 @@ class ClosedLoopResponse(ct.TimeResponseData):
         return sub.plot(*args, **kwargs)
 
 
-def describe_state(labels, x, count: int = 8) -> str:
-    """``name=value`` of the first ``count`` states, for error messages."""
-    return ", ".join(f"{n}={v:.4g}" for n, v in zip(labels, np.asarray(x)[:count]))
-
-
 def versions() -> dict[str, str]:
     """The versions of nhcontrol and of what it computes with (a run's record)."""
     return dict(_versions())
@@ -59,11 +55,13 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def closed_loop_response(resp, setup, extra_params: dict | None = None) -> ct.TimeResponseData:
+def closed_loop_response(resp, setup, extra_params: dict | None = None,
+                         params: dict | None = None) -> ct.TimeResponseData:
     """``resp`` with the true forward and angular speed appended as outputs ``v, omega``.
 
-    ``resp.params`` holds the loop's settings (:meth:`~nhcontrol.spec.LoopSpec.settings`)
-    and ``extra_params`` (the method that ran it, solver counts).
+    ``resp.params`` holds the loop's settings (:meth:`~nhcontrol.spec.LoopSpec.settings`,
+    with the run's ``params`` overrides recorded and folded into the gains and
+    parameters they change) and ``extra_params`` (the method that ran it, solver counts).
     """
     spec = setup.spec
     i = resp.output_labels.index
@@ -75,5 +73,6 @@ def closed_loop_response(resp, setup, extra_params: dict | None = None) -> ct.Ti
         output_labels=[*resp.output_labels, "v", "omega"], state_labels=resp.state_labels,
         title=f"{spec.path.name}: {spec.controller.name} + {spec.estimator.name}",
         sysname=setup.loop.name,
-        params={**spec.settings(), **(extra_params or {}), "versions": versions()},
+        params={**spec.settings(params, setup.loop), **(extra_params or {}),
+                "versions": versions()},
         return_x=True)

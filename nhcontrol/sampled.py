@@ -18,35 +18,13 @@ from typing import Iterable
 import control as ct
 import numpy as np
 
-from .exceptions import SimulationError
-from .response import describe_state
-
-__all__ = ["sampled", "sampled_all", "sample_grid", "diverged_error", "wall_spent_error",
-           "overflow_error"]
+__all__ = ["sampled", "sampled_all", "sample_grid"]
 
 
 def sample_grid(timepts, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """The sample instants 0, Ts, … through ``timepts[-1]``, and the sample kept at each time."""
     steps = np.arange(0.0, timepts[-1] + 0.5 * Ts, Ts)
     return steps, np.searchsorted(steps, np.asarray(timepts, float) - 0.5 * Ts)
-
-
-# The errors of a sampled-data run, one wording for python-control's stepping and the
-# compiled one (tests/test_fast_sampled.py compares the two strings)
-
-def diverged_error(t: float, bound: float, labels, state) -> SimulationError:
-    return SimulationError(f"run diverged at t = {t:.4g} s (NaN or position beyond {bound:g} m); "
-                           f"state {describe_state(labels, state)}")
-
-
-def wall_spent_error(max_wall: float, t: float) -> SimulationError:
-    return SimulationError(f"wall-time budget of {max_wall:g} s spent at t = {t:.4g} s "
-                           f"(sampled-data run)")
-
-
-def overflow_error(exc: Exception) -> SimulationError:
-    """A kernel refusing overflowed values mid-run."""
-    return SimulationError(f"sampled-data run failed (the state overflowed): {exc}")
 
 
 def _as_nlsys(sys) -> ct.NonlinearIOSystem:

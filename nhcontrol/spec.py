@@ -11,10 +11,9 @@ a setting from names, closures or dict keys.
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,7 @@ from .checks import MAX_HEADING, number, pose, seed as check_seed, whole
 from .exceptions import ParameterError
 from .registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 
-__all__ = ["LoopSpec", "resolve", "DEFAULT_SAMPLE_TIME"]
+__all__ = ["LoopSpec", "resolve", "given_settings", "LOOP_DEFAULTS", "DEFAULT_SAMPLE_TIME"]
 
 #: Sample time of a sampled-data loop (EKF, measurement noise) unless given [s].
 DEFAULT_SAMPLE_TIME = 1e-3
@@ -138,17 +137,36 @@ class LoopSpec:
         out |= {k: float(values[n]) for k, n in self.estimator.follows_plant.items()}
         return out
 
-    def settings(self) -> dict:
-        """A JSON-able record of every setting (what ``summary.json`` stores)."""
+    def settings(self, params=None, loop=None) -> dict:
+        """A JSON-able record of every setting (what ``summary.json`` stores).
+
+        Parameters
+        ----------
+        params : dict, optional
+            The run's ``params=`` overrides: recorded as ``params``, and, with
+            the built ``loop`` (a ``control.InterconnectedSystem``), folded into
+            the values they change (``gains``, ``tau_max``,
+            ``estimator_gains``, ``true``): the record says what ran.
+        """
+        params = dict(params or {})
         gains = getattr(self.gains, "to_params", None)
+        gains = gains("") if gains else repr(self.gains)
+        true = dict(zip(self.true.to_params("").keys(), map(float, self.true.array)))
+        est_gains = None if self.estimator_gains is None else dict(self.estimator_gains)
+        if params and loop is not None:
+            blocks = {b.name: b.params for b in loop.syslist}
+            if isinstance(gains, dict):
+                gains = _folded(gains, blocks.get("controller", {}), params)
+            if est_gains:
+                est_gains = _folded(est_gains, blocks.get("estimator", {}), params)
+            true = _folded(true, blocks.get("plant", {}), params)
+        tau_max = gains.get("tau_max") if isinstance(gains, dict) else None
         return dict(system=self.system.name, reference=self.reference.name, path=self.path.name,
                     controller=self.controller.name, estimator=self.estimator.name,
-                    kind=self.kind, uncertainty=self.uncertainty,
-                    true=dict(zip(self.true.to_params("").keys(), map(float, self.true.array))),
+                    kind=self.kind, uncertainty=self.uncertainty, true=true,
                     nominal=dict(zip(self.nominal.to_params("").keys(),
                                      map(float, self.nominal.array))),
-                    gains=gains("") if gains else repr(self.gains),
-                    estimator_gains=self.estimator_gains,
+                    gains=gains, tau_max=tau_max, estimator_gains=est_gains, params=params,
                     disturbance=self.disturbance, noise=self.noise, seed=self.seed,
                     sample_time=self.sample_time, x0=list(self.x0),
                     xhat0=None if self.xhat0 is None else list(self.xhat0),
@@ -169,6 +187,28 @@ class LoopSpec:
     def replace(self, **changes) -> "LoopSpec":
         """A copy with some fields changed (not re-checked: use :func:`resolve` for user input)."""
         return replace(self, **changes)
+
+
+def _folded(values: dict, block_params: Mapping, params: Mapping) -> dict:
+    """``values`` (by bare name) with the overrides of the block whose params are
+    ``block_params`` and hold them under one prefix (``bsmc_k1`` for ``k1``)."""
+    prefix = _prefix(values, block_params)
+    if prefix is None:
+        return values
+    return {n: float(params.get(prefix + n, v)) for n, v in values.items()}
+
+
+def _prefix(names, block_params):
+    """The prefix under which every one of ``names`` is in ``block_params`` (None: none)."""
+    first = next(iter(names), None)
+    if first is None:
+        return None
+    for key in block_params:
+        if key.endswith(first):
+            p = key[:-len(first)]
+            if all(p + n in block_params for n in names):
+                return p
+    return None
 
 
 def _number(name, value, ok, what):
@@ -206,16 +246,63 @@ def _not_applicable(estimator, **given):
                              f"(it {'reads the plant state' if not estimator.measures else 'has no ' + name})")
 
 
-def resolve(reference="circle", controller="bsmc", estimator="state", uncertainty=0.2,
-            disturbance=True, noise=0.0, t_final=None, x0=None, xhat0=None, seed=0,
-            gains=None, nominal=None, tau_max=None, eps=None, sample_time=None,
-            system="wmr", actuator=None, actuator_params=None, robot=None,
-            delay=None, pose_rate=None, pose_latency=None, pose_dropout=None,
-            encoder_counts=None, discretization=None) -> LoopSpec:
-    """Resolve and check a loop's settings; arguments as :func:`nhcontrol.simulate`.
+#: The loop settings' defaults, stated once: :func:`resolve` fills in these for the
+#: settings not given (None: not given), after a robot preset's; :func:`nhcontrol.simulate`,
+#: :func:`nhcontrol.montecarlo` and the command line read them from here. A None here is
+#: decided by the loop: the scenario's horizon, start and gains, the output-feedback
+#: torque bound, no sampling, no sensor timing, the ideal actuator.
+LOOP_DEFAULTS = dict(
+    reference="circle", system="wmr", controller="bsmc", estimator="state",
+    uncertainty=0.2,         # true = nominal x (1 + uncertainty)
+    disturbance=True,        # tau_d = 5 sin 3t N m on both wheels
+    noise=0.0, seed=0,       # pose-measurement noise std and its seed
+    t_final=None, x0=None, xhat0=None,
+    gains=None, estimator_gains=None, nominal=None, tau_max=None, eps=None,
+    sample_time=None, delay=None, actuator=None, actuator_params=None, robot=None,
+    pose_rate=None, pose_latency=None, pose_dropout=None, encoder_counts=None,
+    discretization=None)
+
+
+def resolve(reference=None, **settings) -> LoopSpec:
+    """Resolve and check a loop's settings, the one path every run's settings take.
+
+    Every setting is a keyword; None (or leaving it out) means "not given":
+    a robot preset's value, else :data:`LOOP_DEFAULTS`'s, is used.
 
     Parameters
     ----------
+    reference : str or Path, optional
+        A registered reference or a Path (default ``"circle"``).
+    system, controller, estimator : str, optional
+        Registered names (defaults ``"wmr"``, ``"bsmc"``, ``"state"``).
+    uncertainty : float or parameters, optional
+        true = nominal x (1 + uncertainty) (default 0.2), or the true
+        parameters themselves.
+    disturbance : bool or float, optional
+        tau_d = a sin 3t on both wheels: True (a = 5 N m, the default),
+        False, or the amplitude a [N m].
+    noise, seed : optional
+        Pose-measurement noise std [m, m, rad] (default 0) and its seed (0).
+    t_final, x0, xhat0 : optional
+        Horizon [s], initial pose and pose estimate [m, m, rad] (default the
+        scenario's).
+    gains : gains object or dict, optional
+        The controller's gains, or a dict of some of them by name
+        (``{"k1": 2.0}``: the others the scenario's); the names are those of
+        ``settings()["gains"]`` (``summary.json``).
+    estimator_gains : dict, optional
+        Some of the estimator's gains by name (``{"h11": 3.0}``), over its
+        defaults for the scenario and ``eps``.
+    nominal : parameters or dict, optional
+        The model the controller and estimator believe in.
+    tau_max : float, optional
+        Per-wheel torque bound [N m] (``inf``: none); default none under
+        state feedback and the system's or scenario's ``ofb_tau_max`` (40)
+        under output feedback.
+    eps : float, optional
+        The HGOs' epsilon.
+    sample_time : float, optional
+        Run the loop sampled at this period [s].
     actuator : str, optional
         A registered actuator (:data:`nhcontrol.registry.ACTUATORS`):
         ``"ideal"`` (the default, the paper's: no block), ``"lag"``,
@@ -228,8 +315,8 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         A robot preset (:func:`nhcontrol.robots.robot`): its parameters,
         gains, torque bound, actuator and (for ``"circle"`` and
         ``"posture"``) its own reference and start replace the defaults;
-        every argument given here overrides them (one equal to its default
-        here counts as not given, except ``actuator``).
+        every setting given here overrides them (the preset is a mapping merged
+        under the settings given; None is not given).
     delay : float, optional
         Computation delay of the digital controller [s]: its torques reach
         the wheels this much later. A whole number of samples of
@@ -259,16 +346,38 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
     ------
     ValueError
         For an unknown name (listing the registered ones), a value out of
-        range (naming it), or an option that does not apply to the run.
+        range (naming it), an unknown setting, or an option that does not
+        apply to the run.
     """
+    given = given_settings(reference=reference, **settings)
+    robot = given.pop("robot", None)
     if robot is not None:
         from .robots import robot_settings  # the presets build on this module
-        given = {k: v for k, v in locals().items() if k in _DEFAULTS and _given(v, _DEFAULTS[k])}
-        preset = robot_settings(robot, reference, estimator)
+        preset = robot_settings(robot, given.pop("reference", LOOP_DEFAULTS["reference"]),
+                                given.get("estimator", LOOP_DEFAULTS["estimator"]))
         if "actuator" in given:  # the preset's motor settings belong to its own actuator
-            preset.pop("actuator_params")
-        spec = resolve(**{**preset, **given})
-        return spec.replace(robot=getattr(robot, "name", robot))
+            preset.pop("actuator_params", None)
+        if isinstance(given.get("gains"), Mapping) and is_dataclass(preset.get("gains")):
+            given["gains"] = _with_gains(preset["gains"], given["gains"], "the robot's gains")
+        given = {**preset, **given}
+    spec = _resolve(**{**LOOP_DEFAULTS, **given, "robot": None})
+    return spec if robot is None else spec.replace(robot=getattr(robot, "name", robot))
+
+
+def given_settings(**settings) -> dict:
+    """The loop settings given (not None), every name one of :data:`LOOP_DEFAULTS`'."""
+    unknown = sorted(set(settings) - set(LOOP_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown loop setting(s) {', '.join(map(repr, unknown))}; the "
+                         f"settings: {', '.join(LOOP_DEFAULTS)}")
+    return {k: v for k, v in settings.items() if v is not None}
+
+
+def _resolve(*, reference, system, controller, estimator, uncertainty, disturbance, noise,
+             seed, t_final, x0, xhat0, gains, estimator_gains, nominal, tau_max, eps,
+             sample_time, delay, actuator, actuator_params, robot, pose_rate, pose_latency,
+             pose_dropout, encoder_counts, discretization) -> LoopSpec:
+    """:func:`resolve` with every setting filled in (:data:`LOOP_DEFAULTS`)."""
     sys_entry = SYSTEMS[system]
     ref_entry, path = _reference_entry(reference)
     path = path if path is not None else ref_entry.path()
@@ -311,7 +420,9 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
     if eps is not None:
         eps = _number("eps", eps, lambda v: v > 0, "a finite number > 0")
 
-    gains = ctrl.coerce(ctrl.gains(kind) if gains is None else gains)
+    if gains is None or isinstance(gains, Mapping):
+        gains = _with_gains(ctrl.gains(kind), gains or {}, f"the {ctrl.name!r} controller")
+    gains = ctrl.coerce(gains)
     bounded = hasattr(gains, "tau_max")  # a gains dataclass with a torque bound
     if tau_max is None and est.measures and bounded and math.isinf(gains.tau_max):
         # bounded control under output feedback (Khalil), sized for the robot
@@ -325,6 +436,8 @@ def resolve(reference="circle", controller="bsmc", estimator="state", uncertaint
         gains = replace(gains, tau_max=tau_max)
 
     est_gains = est.gains(kind, eps) if est.gains is not None else None
+    if estimator_gains is not None:
+        est_gains = _with_estimator_gains(est, est_gains, estimator_gains)
     if est_gains is not None and est.validate is not None:
         est.validate(est_gains)
     pose0 = pose(sc.x0 if x0 is None else x0, "x0")
@@ -439,19 +552,43 @@ def _delay_samples(delay, sample_time, t_final) -> int:
     return _whole_samples("delay", delay, sample_time)
 
 
-#: resolve's defaults, which a robot preset replaces (its reference is the preset's to resolve).
-_DEFAULTS = {k: p.default for k, p in inspect.signature(resolve).parameters.items()
-             if k not in ("reference", "robot")}
+def _real(what, name, value) -> float:
+    """A gain's value: a real number (not a bool, a string or NaN)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParameterError(f"{what} gain {name} must be a number, got {value!r}")
+    if math.isnan(value):
+        raise ParameterError(f"{what} gain {name} is NaN")
+    return float(value)
 
 
-def _given(value, default) -> bool:
-    """An argument of :func:`resolve` that differs from its default (a robot preset keeps those)."""
-    if value is default:
-        return False
-    try:
-        return bool(value != default)
-    except Exception:  # noqa: BLE001 - arrays and other objects: given
-        return True
+def _with_gains(base, given: Mapping, what: str):
+    """The gains ``base`` (a dataclass) with some replaced by name; None is not given."""
+    if not given:
+        return base
+    if not is_dataclass(base):
+        raise ParameterError(f"{what} takes no gains by name; give its gains object")
+    names = [f.name for f in fields(base)]
+    unknown = sorted(set(given) - set(names))
+    if unknown:
+        raise ParameterError(f"{what} has no gain(s) {', '.join(map(repr, unknown))}; its "
+                             f"gains: {', '.join(names)}")
+    return replace(base, **{k: _real(what, k, v) for k, v in given.items() if v is not None})
+
+
+def _with_estimator_gains(est, base, given):
+    what = f"the {est.name!r} estimator"
+    if not isinstance(given, Mapping):
+        raise ParameterError(f"estimator_gains must be a dict of {what}'s gains by name, got "
+                             f"{type(given).__name__}")
+    if base is None:
+        if given:
+            raise ParameterError(f"{what} has no gains; estimator_gains does not apply")
+        return None
+    unknown = sorted(set(given) - set(base))
+    if unknown:
+        raise ParameterError(f"{what} has no gain(s) {', '.join(map(repr, unknown))}; its "
+                             f"gains: {', '.join(base)}")
+    return {**base, **{k: _real(what, k, v) for k, v in given.items() if v is not None}}
 
 
 def initial_state(loop, **given) -> np.ndarray:

@@ -8,7 +8,7 @@ function that calls the *same* kernels the blocks call
 integrator of :mod:`.bdf`, a port of SciPy's BDF that knows nothing of the
 loop. Any block with kernels runs here, the user's own included; a block
 without them is named in the error (``method="auto"`` then runs
-python-control).
+python-control). :func:`nhcontrol.run.run` is the runner that uses these.
 
 :class:`FastLoop` is the compile-ready form of a built loop: the compiled
 module, one parameter array per block (read from the loop's merged
@@ -23,22 +23,18 @@ import time
 from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
-import control as ct
 import numpy as np
 
 from ..blocks.compiled import kernel_vector
 from ..exceptions import KernelError, ParameterError, SimulationError
 from ..metrics import metrics
 from ..systems.wmr import PARAMETER_NAMES, wheel_to_body
-from ..response import closed_loop_response, describe_state
-from ..sampled import diverged_error, overflow_error, sample_grid, wall_spent_error
-from .bdf import STATUS, integrator
+from ..outcomes import Outcome, describe_state
+from .bdf import integrator
 from .compile import LoopModule, compile_loop, pack_parameters, substeps_of
 
-__all__ = ["FastLoop", "fast_loop", "integrate", "signals", "run_fast", "run_metrics",
-           "step_samples", "run_fast_sampled",
-           "check_overrides", "check_status", "fault_error", "work_budget",
-           "STATUS"]
+__all__ = ["FastLoop", "fast_loop", "integrate", "signals", "run_metrics", "step_samples",
+           "check_overrides", "fault_error", "work_budget", "RunWatch"]
 
 
 @dataclass(frozen=True)
@@ -179,7 +175,7 @@ def integrate(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=
     states : array (len(timepts), n)
         Rows past the stopping time are NaN.
     status : int
-        Key of :data:`STATUS` (0: reached ``timepts[-1]``).
+        A code of :class:`nhcontrol.outcomes.Outcome` (0: reached ``timepts[-1]``).
     t_stop : float
     counts : int array (4,)
         Right-hand sides, Jacobians, Newton-matrix inversions, steps.
@@ -203,7 +199,7 @@ def integrate(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=
 
 
 #: The integrator's status for a right-hand side that failed: a kernel raised.
-FAULTED = 6
+FAULTED = int(Outcome.FAULTED)
 
 
 def fault_error(fl: FastLoop, prm) -> SimulationError:
@@ -217,7 +213,8 @@ def fault_error(fl: FastLoop, prm) -> SimulationError:
     m = fl.module.module
     site = int(prm[m.FAULT])
     if not site:
-        return SimulationError("a compiled evaluation failed without a fault record")
+        return SimulationError("a compiled evaluation failed without a fault record",
+                               outcome=Outcome.FAULTED)
     block, role, kernel, x0, nx, u0, nu, p0, p1, header = m.SITES[site - 1]
     t = float(prm[m.FAULT + 1])
     y = np.array(prm[m.FAULT + 2:m.FAULT + 2 + fl.x0.size])
@@ -230,7 +227,8 @@ def fault_error(fl: FastLoop, prm) -> SimulationError:
     except Exception as exc:  # noqa: BLE001 - whatever the kernel raised, reported
         why = " ".join(str(exc).split()) or type(exc).__name__
     return SimulationError(f"block {block!r} failed at t = {t:.4g} s ({role} kernel): {why}; "
-                           f"state {describe_state(fl.state_labels, y)}")
+                           f"state {describe_state(fl.state_labels, y)}",
+                           outcome=Outcome.FAULTED, t=t, state=y)
 
 
 class RunWatch:
@@ -308,23 +306,6 @@ def run_metrics(fl: FastLoop, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, boun
     return metrics(resp, transient=transient, tol=tol), sig, status, t_stop, counts
 
 
-def check_status(fl, t, states, status, t_stop, counts, bound, max_wall=None) -> None:
-    """A :class:`SimulationError` saying where and why a run stopped early (status != 0)."""
-    if not status:
-        return
-    k = int(np.searchsorted(t, t_stop, side="right")) - 1
-    what = {1: "solver failed: step size too small",
-            2: f"run diverged: position left the {bound:g} m box",
-            3: "run diverged: NaN in the state",
-            4: f"solver gave up after {counts[0]} right-hand sides: the step size "
-               f"collapsed or the work budget (max_nfev) is spent",
-            5: f"run stopped after {counts[0]} right-hand sides: the wall-time budget "
-               f"max_wall = {max_wall} s is spent"}[status]
-    head, _, tail = what.partition(": ")
-    raise SimulationError(f"{head} at t = {t_stop:.4g} s of {t[-1]:.4g} s: {tail}; state "
-                          f"{describe_state(fl.state_labels, states[max(k, 0)])}")
-
-
 def check_overrides(loop, params: dict | None) -> dict:
     """``params`` if every key is one of the loop's params, else a ParameterError naming it."""
     for key in sorted(set(params or {}) - set(loop.params)):
@@ -337,35 +318,6 @@ def check_overrides(loop, params: dict | None) -> dict:
         raise ParameterError(f"the loop has no parameter {key!r}; its blocks' parameters: "
                              f"{', '.join(sorted(loop.params))}")
     return dict(params or {})
-
-
-def run_fast(setup, timepts, rtol=1e-6, atol=1e-8, max_step=0.01, bound=1e3, params=None,
-             max_wall=None, max_nfev=None):
-    """:func:`nhcontrol.simulate.run_loop` on the fast path: same response, same checks.
-
-    Returns
-    -------
-    control.TimeResponseData
-        As python-control's, plus ``v`` and ``omega``; ``resp.params`` also
-        holds ``method="fast"`` and ``fast_counts`` (right-hand sides,
-        Jacobians, Newton-matrix inversions, steps).
-
-    Raises
-    ------
-    SimulationError
-        If the run diverges, the step size collapses or a budget
-        (``max_nfev`` right-hand sides, ``max_wall`` seconds) is spent.
-    """
-    fl = fast_loop(setup, params)
-    t = np.ascontiguousarray(timepts, dtype=float)
-    states, status, t_stop, counts = integrate(fl, t, rtol, atol, max_step, bound,
-                                               max_nfev=max_nfev, max_wall=max_wall)
-    check_status(fl, t, states, status, t_stop, counts, bound, max_wall)
-    resp = ct.TimeResponseData(t, signals(fl, t, states), states.T, None, issiso=False,
-                               output_labels=list(fl.output_labels),
-                               state_labels=list(fl.state_labels), return_x=True)
-    return closed_loop_response(resp, setup, dict(method="fast",
-                                                  fast_counts=[int(c) for c in counts]))
 
 
 #: Samples per call of the compiled stepper (a few milliseconds): Ctrl-C, the
@@ -412,26 +364,3 @@ def step_samples(fl: FastLoop, times, bound=1e3, max_wall=None, progress=None):
     finally:
         watch.close()
     return states, out, -1, False
-
-
-def run_fast_sampled(setup, timepts, bound=1e3, params=None, max_wall=None):
-    """The sampled-data run of :func:`nhcontrol.simulate.run_loop`, compiled.
-
-    Same samples, same response and same errors as python-control's
-    stepping of the same loop (``tests/test_fast_sampled.py``);
-    ``resp.params["method"]`` is ``"sampled-fast"``.
-    """
-    fl = fast_loop(setup, params)
-    steps, keep = sample_grid(timepts, fl.settings["dt"])
-    try:
-        states, out, bad, spent = step_samples(fl, steps, bound, max_wall)
-    except (ValueError, ZeroDivisionError) as exc:  # a kernel refusing overflowed values
-        raise overflow_error(exc) from None
-    if spent:
-        raise wall_spent_error(max_wall, steps[int(np.argmax(np.isnan(states[:, 0])))])
-    if bad >= 0:
-        raise diverged_error(steps[bad], bound, fl.state_labels, states[max(bad - 1, 0)])
-    resp = ct.TimeResponseData(steps[keep], out[:, keep], states[keep].T, None, issiso=False,
-                               output_labels=list(fl.output_labels),
-                               state_labels=list(fl.state_labels), return_x=True)
-    return closed_loop_response(resp, setup, dict(method="sampled-fast"))

@@ -43,9 +43,9 @@ RHS_SIGNATURE = types.int64(types.float64, _VEC, _VEC, _VEC)
 #: ``box(y) -> size`` of :func:`solve`.
 BOX_SIGNATURE = types.float64(_VEC)
 
-#: Integrator outcomes (``solve`` status codes).
-STATUS = {0: "ok", 1: "step size too small", 2: "position left the box", 3: "NaN in the state",
-          4: "work budget spent", 5: "wall-time budget spent", 6: "the right-hand side failed"}
+# The status codes of ``solve`` and ``advance`` are those of nhcontrol.outcomes.Outcome
+# (0 ok, 1 step size too small, 2 left the box, 3 NaN, 4 work budget, 5 wall time, 6 a
+# right-hand side failed), which maps them to words; -1: not done yet.
 
 _MAX_ORDER = 5
 #: Rows of advance's scratch: vectors (y_predict, psi, scale, y_new, d, dy, f), then
@@ -456,7 +456,7 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     Returns
     -------
     int
-        -1: not done yet; else a key of :data:`STATUS` (0: reached ``t_out[-1]``).
+        -1: not done yet; else a code of :class:`nhcontrol.outcomes.Outcome` (0: reached ``t_out[-1]``).
     """
     # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
     # their rows and views count no references
@@ -634,7 +634,7 @@ def solve(rhs, box, prm, y0, t_out, rtol, atol, max_step, bound, max_nfev, betwe
     states : array (len(t_out), n)
         Rows past the stopping time are NaN.
     status : int
-        Key of :data:`STATUS` (0: reached ``t_out[-1]``).
+        A code of :class:`nhcontrol.outcomes.Outcome` (0: reached ``t_out[-1]``).
     t_stop : float
         Time of the last accepted step.
     counts : int array (4,)
