@@ -13,7 +13,8 @@ The flat API is the modules' ``__all__``, as python-control's:
   :data:`REFERENCES`, :data:`SYSTEMS`, :data:`ACTUATORS`) and
   :func:`register_controller`, :func:`register_estimator`,
   :func:`register_reference`, :func:`register_system`;
-* the errors and warnings (:mod:`nhcontrol.exceptions`).
+* the errors and warnings (:mod:`nhcontrol.exceptions`) and how a run ends
+  (:class:`Outcome`, :mod:`nhcontrol.outcomes`).
 
 Names load on first use (PEP 562): ``import nhcontrol`` imports neither
 python-control nor numba, matplotlib or dask, so the command line starts at
@@ -45,7 +46,8 @@ _BLOCKS = ("wmr_plant", "reference_generator", "disturbance_source", "sensor",
 #: them against the modules' ``__all__``).
 _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),
          "WMRParameters": "systems",
-         **dict.fromkeys(("LoopSpec", "resolve", "initial_state"), "spec"),
+         **dict.fromkeys(("LoopSpec", "resolve", "initial_state", "LOOP_DEFAULTS"), "spec"),
+         "Outcome": "outcomes",
          **dict.fromkeys(("LoopSetup", "build", "run_loop", "simulate"), "simulate"),
          **dict.fromkeys(("Robot", "robot"), "robots"),
          **dict.fromkeys(("register_controller", "register_estimator", "register_reference",
@@ -55,13 +57,14 @@ _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),
 #: Submodules reachable as attributes before their import (``nhcontrol.io``).
 _SUBMODULES = ("analysis", "animation", "blocks", "checks", "cli", "commands", "exceptions",
                "fast", "io",
-               "kernel", "loop", "metrics", "paper", "plotting", "plugins", "registry",
-               "response", "robots", "sampled", "scenarios", "spec", "systems")
+               "kernel", "loop", "metrics", "outcomes", "paper", "plotting", "plugins",
+               "registry", "response", "robots", "run", "sampled", "scenarios", "spec", "systems")
 
 __all__ = [*_exceptions, "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "ACTUATORS",
            "Robot", "robot",
            *[n for n in _BLOCKS if not n.startswith(("Derived", "derived_"))],
-           "WMRParameters", "LoopSpec", "resolve", "initial_state", "LoopSetup", "build",
+           "WMRParameters", "LoopSpec", "resolve", "initial_state", "LOOP_DEFAULTS", "Outcome",
+           "LoopSetup", "build",
            "run_loop", "simulate", "register_controller", "register_estimator",
            "register_reference", "register_system", "montecarlo", "MonteCarloResult",
            "AnalysisConfig", "analyze"]

@@ -5,7 +5,8 @@ import pytest
 from numba import njit
 from scipy.integrate import solve_ivp
 
-from nhcontrol.fast.bdf import STATUS, integrator
+from nhcontrol.fast.bdf import integrator
+from nhcontrol.outcomes import Outcome, outcome
 from nhcontrol.fast.compile import compile_ode
 
 
@@ -51,6 +52,6 @@ def test_work_budget_stops_a_run_and_says_so():
     full = _solve(van_der_pol, [1000.0], [2.0, 0.0], t)[3][0]  # 155 right-hand sides
     states, status, t_stop, counts = _solve(van_der_pol, [1000.0], [2.0, 0.0], t,
                                             budget=full // 3)
-    assert STATUS[status] == "work budget spent"
+    assert outcome(status) is Outcome.WORK_SPENT
     assert full // 3 < counts[0] < full // 3 + 10 and 0 < t_stop < 100
     assert np.isnan(states[-1]).all()

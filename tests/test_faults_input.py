@@ -75,7 +75,13 @@ def records(tmp_path_factory):
     nested = d / "nested.json"
     nested.write_text("[" * 100_000 + "]" * 100_000)
     assert '"seed": 0' in text and '"encoder_counts": null' in text
-    return dict(tiny=tiny, seed=seed, counts=counts, nested=nested,
+    gains = {}
+    for key, body in (("GAINS_UNKNOWN", '{"k1": 3.5, "k9": 1.0}'), ("GAINS_TYPE", '{"k1": "3.5"}'),
+                      ("GAINS_BOOL", '{"k1": true}'), ("GAINS_NAN", '{"k1": NaN}'),
+                      ("GAINS_LIST", '[3.5]'), ("GAINS_NOT_JSON", "k1 = 3.5")):
+        gains[key] = d / f"{key.lower()}.json"
+        gains[key].write_text(body)
+    return dict(tiny=tiny, seed=seed, counts=counts, nested=nested, gains=gains,
                 nominal=variant("nominal.json", nominal={"m": 1}),
                 params=variant("params.json", params=[1, 2]), record=record)
 
@@ -103,6 +109,13 @@ def _cases():
         # silently local, or misleading
         "empty scheduler": ["montecarlo", "--n", "2", "--scheduler", ""],
         "sample time 1e9": ["simulate", "--sample-time", "1e9"],
+        # --gains FILE: an unknown name, a wrong type, NaN, not JSON
+        **{f"{cmd} --gains {kind}": [cmd, *SHORT, *(["--n", "2"] if cmd == "montecarlo" else []),
+                                     "--gains", f"GAINS_{kind}"]
+           for cmd in ("simulate", "montecarlo")
+           for kind in ("UNKNOWN", "TYPE", "BOOL", "NAN", "LIST", "NOT_JSON")},
+        "simulate --gain unknown": ["simulate", *SHORT, "--gain", "k9=1"],
+        "montecarlo --gain not a number": ["montecarlo", "--n", "2", "--gain", "k1=x"],
     }
 
 
@@ -110,7 +123,7 @@ def _cases():
 def test_bad_command_line_is_one_line_exit_2(name, records, tmp_path):
     names = {"TINY": records["tiny"], "SEED": records["seed"], "COUNTS": records["counts"],
              "NOMINAL": records["nominal"], "PARAMS": records["params"],
-             "NESTED": records["nested"]}
+             "NESTED": records["nested"], **records["gains"]}
     argv = [str(names.get(a, a)) for a in _cases()[name]]
     out = tmp_path / "out"
     code, lines, text = run_cli([*argv, "--out", str(out)], tmp_path)
@@ -126,9 +139,17 @@ def test_bad_command_line_is_one_line_exit_2(name, records, tmp_path):
     ("heading far away", "heading"),
     ("tolerances 1e-300", "rtol"),
     ("delay 1e6 s", "delay"),
+    ("simulate --gains UNKNOWN", "no gain(s) 'k9'"),
+    ("montecarlo --gains UNKNOWN", "no gain(s) 'k9'"),
+    ("simulate --gains TYPE", "gain k1 must be a number"),
+    ("simulate --gains BOOL", "gain k1 must be a number"),
+    ("simulate --gains NAN", "NaN"),
+    ("simulate --gains LIST", "a JSON object"),
+    ("simulate --gains NOT_JSON", "not JSON"),
 ])
 def test_the_messages_say_what_is_wrong(name, expect, records, tmp_path):
-    argv = [str(records["tiny"]) if a == "TINY" else a for a in _cases()[name]]
+    names = {"TINY": records["tiny"], **records["gains"]}
+    argv = [str(names.get(a, a)) for a in _cases()[name]]
     code, lines, _ = run_cli([*argv, "--out", str(tmp_path / "out")], tmp_path)
     assert code == 2 and expect in lines[0], lines
 
@@ -146,7 +167,21 @@ API_MISTAKES = {
     "simulate seed 1.5": (nhcontrol.simulate, dict(seed=1.5), "seed"),
     "simulate encoder_counts inf": (nhcontrol.simulate, dict(encoder_counts=math.inf),
                                     "encoder_counts"),
-    "simulate method None": (nhcontrol.simulate, dict(method=None), "method"),
+    "simulate method 3": (nhcontrol.simulate, dict(method=3), "method"),
+    "simulate an unknown setting": (nhcontrol.simulate, dict(estimater="hgo"), "estimater"),
+    "simulate gains unknown name": (nhcontrol.simulate, dict(gains={"k9": 1.0}), "k9"),
+    "simulate gains string": (nhcontrol.simulate, dict(gains={"k1": "2"}), "k1"),
+    "simulate gains nan": (nhcontrol.simulate, dict(gains={"k1": math.nan}), "k1 is NaN"),
+    "simulate gains bool": (nhcontrol.simulate, dict(gains={"k1": True}), "k1"),
+    "simulate gains out of range": (nhcontrol.simulate, dict(gains={"k1": -1.0}), "k1"),
+    "simulate estimator_gains unknown": (nhcontrol.simulate,
+                                         dict(estimator="hgo", estimator_gains={"k1": 1.0}),
+                                         "'hgo' estimator has no gain"),
+    "simulate estimator_gains for state": (nhcontrol.simulate,
+                                           dict(estimator_gains={"h11": 1.0}), "no gains"),
+    "simulate a LoopSpec and settings": (nhcontrol.simulate,
+                                         dict(reference=nhcontrol.resolve(), estimator="hgo"),
+                                         "LoopSpec takes no further"),
     "simulate params int key": (nhcontrol.simulate, dict(params={1: 2.0}), "params"),
     "simulate params nan": (nhcontrol.simulate, dict(params={"bsmc_k1": math.nan}), "k1"),
     "simulate params string": (nhcontrol.simulate, dict(params={"bsmc_k1": "2"}), "bsmc_k1"),
@@ -168,6 +203,13 @@ API_MISTAKES = {
     "montecarlo atol nan": (nhcontrol.montecarlo, dict(n=2, atol=math.nan), "atol"),
     "montecarlo max_step 1e-9": (nhcontrol.montecarlo, dict(n=2, max_step=1e-9), "max_step"),
     "montecarlo seed -1": (nhcontrol.montecarlo, dict(n=2, seed=-1), "seed"),
+    "montecarlo gains unknown name": (nhcontrol.montecarlo, dict(n=2, gains={"k9": 1.0}), "k9"),
+    "montecarlo params unknown": (nhcontrol.montecarlo, dict(n=2, params={"bsmc_k9": 1.0}),
+                                  "bsmc_k9"),
+    "montecarlo params drawn": (nhcontrol.montecarlo, dict(n=2, params={"plant_m": 4.0}),
+                                "set by each draw"),
+    "montecarlo an unknown setting": (nhcontrol.montecarlo, dict(n=2, sample_tim=1e-3),
+                                      "sample_tim"),
     "montecarlo trace_dt below dt": (nhcontrol.montecarlo, dict(n=2, trace_dt=0.001),
                                      "trace_dt"),
 }

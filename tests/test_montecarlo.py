@@ -13,7 +13,8 @@ import pytest
 from nhcontrol import montecarlo
 from nhcontrol.cli import main
 from nhcontrol.fast import fast_loop, integrate
-from nhcontrol.montecarlo import OUTCOMES, draw_parameters, run_chunk
+from nhcontrol.montecarlo import draw_parameters, run_chunk
+from nhcontrol.outcomes import LABELS, Outcome
 from nhcontrol.simulate import build
 from nhcontrol.systems.wmr import PARAMETER_NAMES, WMRParameters
 
@@ -173,14 +174,14 @@ def test_a_chunk_that_kills_its_worker_twice_is_recorded_and_the_rest_completes(
     with ProcessPoolExecutor(max_workers=2, mp_context=get_context("fork")) as pool:
         res = montecarlo(6, seed=11, chunk_size=4, executor=pool, **SHORT)
     assert res.table.keys() == local.table.keys()
-    np.testing.assert_array_equal(res.table["status"], [6, 6, 6, 6, 0, 0])
+    np.testing.assert_array_equal(res.table["status"], [Outcome.LOST] * 4 + [Outcome.OK] * 2)
     for name in local.table:  # the other chunk's draws, as if nothing had happened
         np.testing.assert_array_equal(res.table[name][4:], local.table[name][4:], err_msg=name)
     assert np.all(np.isnan(res.table["final_position_error"][:4]))
     assert np.all(np.isnan(res.traces[:4])) and np.all(np.isfinite(res.traces[4:]))
     assert [f["draw"] for f in res.summary["failures"]] == [0, 1, 2, 3]
     assert all("worker died" in f["cause"] for f in res.summary["failures"])
-    assert res.summary["outcomes"] == {**dict.fromkeys(OUTCOMES.values(), 0), "ok": 2,
+    assert res.summary["outcomes"] == {**dict.fromkeys(LABELS.values(), 0), "ok": 2,
                                        "worker died": 4}
 
 
@@ -196,7 +197,7 @@ def test_a_draw_that_raises_is_its_own_row_with_the_cause(local, monkeypatch):
 
     monkeypatch.setattr(mc, "_one_draw", flaky)
     res = montecarlo(6, seed=11, chunk_size=4, workers=1, **SHORT)
-    assert res.table["status"][2] == 5 and res.table["diverged"][2] == 1
+    assert res.table["status"][2] == Outcome.EXCEPTION and res.table["diverged"][2] == 1
     assert res.summary["failures"] == [
         {"draw": 2, "status": "exception",
          "cause": "FloatingPointError: overflow in the user's block"}]

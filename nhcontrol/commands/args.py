@@ -13,9 +13,10 @@ from pathlib import Path
 
 from ..registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 from ..robots import ROBOTS
+from ..spec import LOOP_DEFAULTS
 
 __all__ = ["pose_deg", "finite_float", "positive_float", "positive_int", "torque_bound", "name_value",
-           "name_setting", "loop_extras",
+           "name_setting", "loop_settings", "gains_file", "MAX_GAINS_BYTES",
            "float_list", "out_dir", "add_loop_options", "add_out_option", "given_options",
            "SIGNED_OPTIONS"]
 
@@ -120,14 +121,63 @@ def add_out_option(p: argparse.ArgumentParser, default: str) -> None:
                                     if a.dest != "help"})
 
 
-def loop_extras(args: argparse.Namespace) -> dict:
-    """The actuator, robot and digital-controller options as keyword arguments of
-    :func:`nhcontrol.resolve`."""
-    return dict(actuator=args.actuator, actuator_params=dict(args.actuator_params) or None,
-                robot=args.robot, sample_time=args.sample_time, delay=args.delay,
-                pose_rate=args.pose_rate, pose_latency=args.pose_latency,
-                pose_dropout=args.pose_dropout, encoder_counts=args.encoder_counts,
-                discretization=args.discretization)
+#: Largest gains file that ``--gains`` reads [bytes] (a gains set is a few hundred).
+MAX_GAINS_BYTES = 1 << 16
+
+
+def gains_file(text: str) -> dict:
+    """Read ``--gains FILE``: a JSON object of gains by name (the layout of ``summary.json``'s
+    ``settings.gains``), each a number, or null for "not given"; one-line errors.
+
+    The names are the controller's, checked when the loop is resolved.
+    """
+    import json
+    import os
+    import stat
+
+    def bad(why):
+        return argparse.ArgumentTypeError(f"{text!r}: {why}")
+
+    def constant(name):
+        raise bad(f"{name} is not a gain (the file must be strict JSON with finite numbers)")
+    try:
+        st = os.stat(text)
+        if not stat.S_ISREG(st.st_mode):
+            raise bad("not a regular file")
+        if st.st_size > MAX_GAINS_BYTES:
+            raise bad(f"{st.st_size} bytes, more than a gains file ({MAX_GAINS_BYTES} at most)")
+        with open(text, "rb") as f:
+            data = json.loads(f.read(MAX_GAINS_BYTES + 1), parse_constant=constant)
+    except OSError as exc:
+        raise bad(exc.strerror or type(exc).__name__) from None
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise bad("not JSON") from None
+    except RecursionError:
+        raise bad("nested too deeply for a gains file") from None
+    if not isinstance(data, dict):
+        raise bad(f"expected a JSON object of gains by name ({{\"k1\": 3.5, ...}}), got "
+                  f"{type(data).__name__}")
+    for name, value in data.items():
+        if value is not None and (isinstance(value, bool)
+                                  or not isinstance(value, (int, float))):
+            raise bad(f"gain {name} must be a number, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise bad(f"gain {name} must be finite, got {value!r}")
+    return data
+
+
+def loop_settings(args: argparse.Namespace) -> dict:
+    """The loop options (:func:`add_loop_options`) as settings of :func:`nhcontrol.resolve`
+    (None: not given; ``uncertainty`` is each command's own)."""
+    gains = {**(args.gains or {}), **dict(args.gain)} or None
+    return dict(system=args.system, reference=args.reference, controller=args.controller,
+                estimator=args.estimator, disturbance=args.disturbance, t_final=args.t_final,
+                noise=args.noise, x0=args.x0, xhat0=args.xhat0, tau_max=args.tau_max,
+                eps=args.eps, gains=gains, actuator=args.actuator,
+                actuator_params=dict(args.actuator_params) or None, robot=args.robot,
+                sample_time=args.sample_time, delay=args.delay, pose_rate=args.pose_rate,
+                pose_latency=args.pose_latency, pose_dropout=args.pose_dropout,
+                encoder_counts=args.encoder_counts, discretization=args.discretization)
 
 
 def given_options(args: argparse.Namespace) -> set[str]:
@@ -172,27 +222,52 @@ def add_digital_options(p: argparse.ArgumentParser) -> None:
                         "there, none otherwise)")
 
 
-def add_loop_options(p: argparse.ArgumentParser, estimator: str = "state",
-                     estimators=None) -> None:
-    """The options that choose a loop, with choices and help from the registries."""
-    p.add_argument("--system", default="wmr", choices=list(SYSTEMS),
-                   help=f"the robot ({SYSTEMS.help()}; default wmr)")
-    p.add_argument("--reference", default="circle", choices=list(REFERENCES),
-                   help=f"what to track ({REFERENCES.help()}; default circle)")
-    p.add_argument("--controller", default="bsmc", choices=list(CONTROLLERS),
-                   help=f"{CONTROLLERS.help()} (default bsmc)")
+def add_loop_options(p: argparse.ArgumentParser, estimator: str | None = None,
+                     estimators=None, noise_help: str = "") -> None:
+    """The options that choose a loop, with choices and help from the registries and
+    defaults from :data:`nhcontrol.spec.LOOP_DEFAULTS` (``estimator``: a command's own)."""
+    d = LOOP_DEFAULTS
+    estimator = estimator or d["estimator"]
+    p.add_argument("--system", default=d["system"], choices=list(SYSTEMS),
+                   help=f"the robot ({SYSTEMS.help()}; default {d['system']})")
+    p.add_argument("--reference", default=d["reference"], choices=list(REFERENCES),
+                   help=f"what to track ({REFERENCES.help()}; default {d['reference']})")
+    p.add_argument("--controller", default=d["controller"], choices=list(CONTROLLERS),
+                   help=f"{CONTROLLERS.help()} (default {d['controller']})")
     names = list(ESTIMATORS) if estimators is None else estimators
     p.add_argument("--estimator", default=estimator, choices=names,
                    help="; ".join(f"{n}: {ESTIMATORS[n].help}" for n in names)
                    + f" (default {estimator})")
-    p.add_argument("--uncertainty", type=finite_float, default=0.2, metavar="F",
+    p.add_argument("--uncertainty", type=finite_float, default=None, metavar="F",
                    help="relative parameter error [-]: true parameters = nominal x (1 + F); F "
-                        "may be negative (default 0.2)")
-    p.add_argument("--no-disturbance", dest="disturbance", action="store_false",
+                        f"may be negative (default {d['uncertainty']})")
+    p.add_argument("--no-disturbance", dest="disturbance", action="store_const", const=False,
+                   default=None,
                    help="switch off the disturbance tau_d = [5 sin 3t, 5 sin 3t] [N m]")
     p.add_argument("--t-final", type=positive_float, default=None, metavar="S",
                    help="horizon [s] (default: the reference's: circle 30, lemniscate 160, "
                         "posture 10)")
+    p.add_argument("--noise", type=finite_float, default=None, metavar="STD",
+                   help="white pose-measurement noise, std [m and rad] (needs an estimator "
+                        "that reads the measured pose; the loop then runs sampled at 1 ms"
+                        f"{noise_help}; default {d['noise']})")
+    p.add_argument("--x0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG",
+                   help="initial pose [m, m, deg] (default: the reference's)")
+    p.add_argument("--xhat0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG",
+                   help="initial pose estimate of the observer [m, m, deg] (an estimator "
+                        "that reads the measured pose only)")
+    p.add_argument("--tau-max", type=torque_bound, default=None, metavar="NM",
+                   help="per-wheel torque bound [N m] (globally bounded control); 'inf' for "
+                        "none (default: none under state feedback, 40 under output feedback)")
+    p.add_argument("--eps", type=positive_float, default=None,
+                   help="high-gain parameter epsilon [-] of the HGO and extended HGO "
+                        "(default 0.01)")
+    p.add_argument("--gains", type=gains_file, default=None, metavar="FILE",
+                   help="the controller's gains from a JSON object by name, the layout of "
+                        "summary.json's settings.gains (e.g. {\"k1\": 3.5, \"tau_max\": 40}); "
+                        "the others keep the scenario's")
+    p.add_argument("--gain", type=name_value, action="append", default=[], metavar="NAME=V",
+                   help="one controller gain, e.g. k1=3.5 (over --gains); repeatable")
     p.add_argument("--actuator", default=None, choices=list(ACTUATORS),
                    help=f"between the torque command and the wheels: {ACTUATORS.help()} "
                         "(default ideal; a --robot brings its motors)")

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 
 from ..montecarlo import montecarlo
 from ..registry import ESTIMATORS
-from .args import add_loop_options, add_out_option, finite_float, loop_extras, positive_int
+from .args import add_loop_options, add_out_option, loop_settings, positive_int
 
 #: Seconds to wait for a dask scheduler before the one-line error.
 SCHEDULER_TIMEOUT = 10
@@ -25,11 +26,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                     "final_error_hist.png and, with --traces, traces.npz.")
     p.add_argument("--n", type=positive_int, default=100, metavar="N",
                    help="number of draws (default 100)")
-    add_loop_options(p, estimator="hgo",
-                     estimators=[n for n, e in ESTIMATORS.items() if not e.discrete])
-    p.add_argument("--noise", type=finite_float, default=0.0, metavar="STD",
-                   help="white pose-measurement noise, std [m and rad]; the loop runs sampled "
-                        "(default 1 ms) and every draw sees the same noise sequence")
+    add_loop_options(p, estimator=inspect.signature(montecarlo).parameters["estimator"].default,
+                     estimators=[n for n, e in ESTIMATORS.items() if not e.discrete],
+                     noise_help=", and every draw sees the same noise sequence")
     p.add_argument("--seed", type=int, default=0, help="root seed of the draws (default 0)")
     p.add_argument("--chunk-size", type=positive_int, default=None, metavar="K",
                    help="draws per task (default: about four tasks per worker, at most 50)")
@@ -57,13 +56,12 @@ def run(args) -> int:
         raise ValueError("--workers (local threads) does not apply with --scheduler")
     client = _client(args.scheduler) if args.scheduler else None
     try:
-        res = montecarlo(args.n, args.uncertainty, args.reference, args.estimator, args.seed,
+        half_width = {} if args.uncertainty is None else {"uncertainty": args.uncertainty}
+        res = montecarlo(args.n, **half_width, seed=args.seed,
                          executor=client.get_executor() if client else None,
-                         chunk_size=args.chunk_size, t_final=args.t_final,
-                         controller=args.controller, disturbance=args.disturbance,
-                         system=args.system, workers=args.workers, progress=args.progress,
-                         out=args.out, traces=args.traces, noise=args.noise,
-                         **loop_extras(args))
+                         chunk_size=args.chunk_size, workers=args.workers,
+                         progress=args.progress, out=args.out, traces=args.traces,
+                         **loop_settings(args))
     finally:
         if client is not None:
             client.close()

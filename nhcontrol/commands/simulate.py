@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 from pathlib import Path
 
 from ..io import result_set, save_figure, write_json, write_response_csv
-from .args import (add_loop_options, add_out_option, finite_float, given_options, loop_extras,
-                   pose_deg, positive_float, torque_bound)
+from .args import add_loop_options, add_out_option, given_options, loop_settings
 
 #: Options a run recorded with ``--from`` may still take (where to write, and the GIF).
 FROM_ALLOWS = {"out", "animate", "from_summary"}
@@ -27,20 +25,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
                     "Poses are typed in degrees. Values that start with a minus sign may "
                     "be written as --x0 -3,2,-60 or --x0=-3,2,-60.")
     add_loop_options(p)
-    p.add_argument("--noise", type=finite_float, default=0.0, metavar="STD",
-                   help="white pose-measurement noise, std [m and rad] (needs an estimator "
-                        "that reads the measured pose; the loop then runs sampled at 1 ms)")
-    p.add_argument("--x0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG",
-                   help="initial pose [m, m, deg] (default: the reference's)")
-    p.add_argument("--xhat0", type=pose_deg, default=None, metavar="X,Y,THETA_DEG",
-                   help="initial pose estimate of the observer [m, m, deg] (an estimator "
-                        "that reads the measured pose only)")
-    p.add_argument("--tau-max", type=torque_bound, default=None, metavar="NM",
-                   help="per-wheel torque bound [N m] (globally bounded control); 'inf' for "
-                        "none (default: none under state feedback, 40 under output feedback)")
-    p.add_argument("--eps", type=positive_float, default=None,
-                   help="high-gain parameter epsilon [-] of the HGO and extended HGO "
-                        "(default 0.01)")
     p.add_argument("--method", default="auto",
                    choices=["auto", "fast", "LSODA", "BDF", "Radau", "RK45"],
                    help="auto (default): the compiled loop where every block has kernels, "
@@ -61,20 +45,22 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def _options(args) -> dict:
     """The keyword arguments of :func:`nhcontrol.simulate` for these options, every
     default spelled out (the run's record: SI units, angles in rad)."""
-    from ..simulate import simulate
     if args.seed is not None and not args.noise:
         raise ValueError("--seed (of the measurement noise) does not apply without --noise")
     if args.noise and args.method not in ("auto", "fast"):
         raise ValueError(f"--method {args.method} does not apply with --noise: the loop runs "
                          "sampled at 1 ms")
-    given = dict(system=args.system, reference=args.reference, controller=args.controller,
-                 estimator=args.estimator, uncertainty=args.uncertainty,
-                 disturbance=args.disturbance, noise=args.noise, t_final=args.t_final,
-                 x0=args.x0, xhat0=args.xhat0, seed=args.seed or 0, tau_max=args.tau_max,
-                 eps=args.eps, method=args.method, **loop_extras(args))
-    defaults = {n: p.default for n, p in inspect.signature(simulate).parameters.items()
-                if n in recordable()}
-    return defaults | given
+    given = dict(loop_settings(args), uncertainty=args.uncertainty, seed=args.seed,
+                 method=args.method)
+    return _defaults() | {k: v for k, v in given.items() if v is not None}
+
+
+def _defaults() -> dict:
+    """The recordable options' defaults (:data:`~nhcontrol.spec.LOOP_DEFAULTS`,
+    :data:`~nhcontrol.run.RUN_DEFAULTS`)."""
+    from ..run import RUN_DEFAULTS
+    from ..spec import LOOP_DEFAULTS
+    return {n: v for n, v in {**LOOP_DEFAULTS, **RUN_DEFAULTS}.items() if n in recordable()}
 
 
 def _encode(options: dict) -> dict:
@@ -114,10 +100,12 @@ def recorded_options(path: Path) -> dict:
 
 
 def recordable() -> list[str]:
-    """The options a ``simulate`` record holds: :func:`nhcontrol.simulate`'s, but the objects."""
-    from ..simulate import simulate
-    return [n for n in inspect.signature(simulate).parameters
-            if n not in ("gains", "nominal", "params")]
+    """The options a ``simulate`` record holds: :func:`nhcontrol.simulate`'s settings and run
+    options (:data:`~nhcontrol.spec.LOOP_DEFAULTS`, :data:`~nhcontrol.run.RUN_DEFAULTS`),
+    but the objects (the nominal model, params overrides)."""
+    from ..run import RUN_DEFAULTS
+    from ..spec import LOOP_DEFAULTS
+    return [n for n in (*LOOP_DEFAULTS, *RUN_DEFAULTS) if n not in ("nominal", "params")]
 
 
 def _read_record(path: Path):
