@@ -421,7 +421,7 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
 
 
 def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, transient,
-           stride, params) -> list[ChunkTask]:
+           stride, params=None) -> list[ChunkTask]:
     draws = [_draw(seed, i, uncertainty, spec.nominal) for i in range(n)]
     plants = np.array([d[0].array for d in draws])
     phases = np.array([d[1] for d in draws])
@@ -430,7 +430,7 @@ def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, tr
     values = np.array([[t[k] for k in names] for t in truth])
     return [ChunkTask(base, np.arange(i, min(i + chunk_size, n)), plants[i:i + chunk_size],
                       phases[i:i + chunk_size], names, values[i:i + chunk_size], timepts,
-                      tolerances, transient, stride, params)
+                      tolerances, transient, stride, params or {})
             for i in range(0, n, chunk_size)]
 
 
