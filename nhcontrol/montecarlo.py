@@ -58,9 +58,9 @@ import numpy as np
 
 from .fast import FastLoop, check_overrides, fast_loop, integrate, signals, step_samples
 from .metrics import metrics
-from .outcomes import LABELS, Outcome, outcome
+from .outcomes import LABELS, Outcome
 from .response import versions
-from .exceptions import KernelError, ParameterError, SimulationError
+from .exceptions import KernelError, ParameterError
 from .io import _fault_point, atomic_path, result_set
 from .run import RUN_DEFAULTS, run
 from .simulate import build
@@ -551,7 +551,7 @@ def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
 
 def _failures(tasks, results) -> list[dict]:
     """Each failed draw: its index, status and cause in words."""
-    return [{"draw": int(i), "status": outcome(row["status"]).label, "cause": row["cause"]}
+    return [{"draw": int(i), "status": Outcome(int(row["status"])).label, "cause": row["cause"]}
             for task, res in zip(tasks, results) for i, row in zip(task.indices, res.rows)
             if row["status"] != 0]
 

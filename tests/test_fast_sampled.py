@@ -76,7 +76,8 @@ def test_a_divergence_reads_the_same_on_both_paths(noisy):
 
 def test_the_wall_budget_stops_a_compiled_sampled_run(noisy):
     longer = build(noisy.spec.replace(t_final=6.0))  # three chunks of samples
-    with pytest.raises(SimulationError, match="run stopped at t = 2.04.*max_wall = 1e-06 s is spent"):
+    with pytest.raises(SimulationError,
+                       match="run stopped at t = 2.04.*max_wall = 1e-06 s is spent"):
         run_loop(longer, np.arange(0.0, 6.0, 0.01), max_wall=1e-6)
 
 

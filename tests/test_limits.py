@@ -41,7 +41,8 @@ def test_a_python_control_run_keeps_to_its_wall_budget():
     from nhcontrol.simulate import run_loop
     import numpy as np
     setup = build("circle", estimator="hgo")
-    with pytest.raises(SimulationError, match=r"run stopped at t = .*wall-time budget max_wall = 0.2 s is spent"):
+    with pytest.raises(SimulationError,
+                       match=r"run stopped at t = .*wall-time budget max_wall = 0.2 s is spent"):
         run_loop(setup, np.arange(0, 30.005, 0.01), method="LSODA", max_wall=0.2)
 
 
@@ -51,6 +52,7 @@ def test_a_sampled_run_keeps_to_its_wall_budget():
     from nhcontrol.simulate import run_loop
     import numpy as np
     setup = build("circle", estimator="hgo", sample_time=1e-3)
-    with pytest.raises(SimulationError, match=r"run stopped at t = [0-9.]+ s .*max_wall = 0.3 s is spent"):
+    with pytest.raises(SimulationError,
+                       match=r"run stopped at t = [0-9.]+ s .*max_wall = 0.3 s is spent"):
         run_loop(setup, np.arange(0, 30.005, 0.01), method="LSODA", max_wall=0.3)
     assert "_rhs" not in vars(setup.loop)  # the watch is removed again

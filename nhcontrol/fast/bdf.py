@@ -456,7 +456,8 @@ def advance(rhs, box, prm, t_out, rtol, atol, max_step, bound, max_nfev, chunk_n
     Returns
     -------
     int
-        -1: not done yet; else a code of :class:`nhcontrol.outcomes.Outcome` (0: reached ``t_out[-1]``).
+        -1: not done yet; else a code of :class:`nhcontrol.outcomes.Outcome` (0: reached
+        ``t_out[-1]``).
     """
     # the arguments, borrowed for the call (the caller holds them; nhcontrol.fast.views):
     # their rows and views count no references
