@@ -31,7 +31,6 @@ it is found by bisection to 0.1 s) and marked in the table.
 from __future__ import annotations
 
 import math
-import re
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -135,13 +134,13 @@ def run_one(spec: RunSpec) -> RunResult:
     try:
         resp = _simulate(spec)
     except _Diverged as exc:
-        return _diverged(spec, str(exc))
+        return _diverged(spec, *exc.args)
     ref = spec.reference
     return RunResult(spec, resp, metrics=metrics(resp, transient=TRANSIENT[ref], tol=0.01))
 
 
 class _Diverged(Exception):
-    pass
+    """``(message, t)``: the error's words and when the run failed [s] (None: not known)."""
 
 
 def _simulate(spec, t_final=None):
@@ -150,19 +149,18 @@ def _simulate(spec, t_final=None):
     try:
         return simulate(**kw)
     except SimulationError as exc:
-        raise _Diverged(str(exc)) from None
+        raise _Diverged(str(exc), exc.t) from None
     except ValueError as exc:
         # the sampled-data loop does not watch the state while it steps: a
         # blow-up surfaces as the decoupling matrix going singular in floats
         if "singular" not in str(exc):
             raise
-        raise _Diverged(str(exc)) from None
+        raise _Diverged(str(exc), None) from None
 
 
-def _diverged(spec, message):
-    found = re.search(r"t = ([0-9.eE+-]+) s", message)
-    if found:
-        t_fail = float(found.group(1))
+def _diverged(spec, message, t=None):
+    if t is not None:
+        t_fail = float(f"{t:.4g}")  # the time as the error reports it
         t_ok = math.floor(99 * t_fail) / 100  # the same run, stopped 1 % before
         partial = _try(spec, t_ok) if t_ok > 0.05 else None
     else:
