@@ -45,7 +45,6 @@ def test_wall_budget_ends_a_run_with_where_it_was(circle, monkeypatch):
     monkeypatch.setattr(bdf, "CHUNK_NFEV", 500)
     t = np.arange(0.0, 300.0 + 1e-9, 0.01)
     with pytest.raises(SimulationError, match=r"at t = [0-9.e+-]+ s of 300 s: the wall-time "
-    with pytest.raises(SimulationError, match=r"at t = [0-9.e+-]+ s of 300 s: the wall-time "
                                               r"budget max_wall = 0.01 s is spent; state plant_x="):
         run_loop(circle, t, method="fast", max_wall=0.01)
 
