@@ -254,7 +254,7 @@ def _choice_message(chosen: Path | None, notes: list[_Note], numba_dir: str | No
                 "Set NUMBA_CACHE_DIR to a writable directory to cache them.")
     unsafe = [n.text for n in notes if n.unsafe]
     if unsafe:
-        return (f"nhcontrol: a compile cache other users can write is not used ("
+        return ("nhcontrol: a compile cache other users can write is not used ("
                 + "; ".join(unsafe) + f"); the compile cache is in {chosen}")
     if numba_dir and notes:
         return (f"nhcontrol: NUMBA_CACHE_DIR is not writable ({notes[0].text}); "

@@ -6,8 +6,8 @@ import functools
 import importlib.metadata
 
 import control as ct
-import numpy as np
 
+from .outcomes import describe_state
 
 __all__ = ["ClosedLoopResponse", "closed_loop_response", "describe_state", "versions"]
 
@@ -37,11 +37,6 @@ class ClosedLoopResponse(ct.TimeResponseData):
         return sub.plot(*args, **kwargs)
 
 
-def describe_state(labels, x, count: int = 8) -> str:
-    """``name=value`` of the first ``count`` states, for error messages."""
-    return ", ".join(f"{n}={v:.4g}" for n, v in zip(labels, np.asarray(x)[:count]))
-
-
 def versions() -> dict[str, str]:
     """The versions of nhcontrol and of what it computes with (a run's record)."""
     return dict(_versions())
@@ -58,14 +53,15 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def closed_loop_response(resp, setup, extra_params: dict | None = None) -> ct.TimeResponseData:
+def closed_loop_response(resp, setup, extra_params: dict | None = None,
+                         params: dict | None = None) -> ct.TimeResponseData:
     """``resp`` as a :class:`ClosedLoopResponse` with the run's record.
 
     The true forward and angular speed ``v, omega`` are the plant block's own
     outputs (it computes them from its state and true parameters).
-    ``resp.params`` holds the loop's settings
-    (:meth:`~nhcontrol.spec.LoopSpec.settings`) and ``extra_params`` (the
-    method that ran it, solver counts).
+    ``resp.params`` holds the loop's settings (:meth:`~nhcontrol.spec.LoopSpec.settings`,
+    with the run's ``params`` overrides recorded and folded into the gains and
+    parameters they change) and ``extra_params`` (the method that ran it, solver counts).
     """
     spec = setup.spec
     return ClosedLoopResponse(
@@ -73,5 +69,6 @@ def closed_loop_response(resp, setup, extra_params: dict | None = None) -> ct.Ti
         output_labels=list(resp.output_labels), state_labels=resp.state_labels,
         title=f"{spec.path.name}: {spec.controller.name} + {spec.estimator.name}",
         sysname=setup.loop.name,
-        params={**spec.settings(), **(extra_params or {}), "versions": versions()},
+        params={**spec.settings(params, setup.loop), **(extra_params or {}),
+                "versions": versions()},
         return_x=True)
