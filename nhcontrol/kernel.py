@@ -268,7 +268,7 @@ def _choice_message(chosen: Path | None, notes: list[_Note], numba_dir: str | No
 _NUMBA_PROVIDED = frozenset({"numpy", "numba", "llvmlite", "math", "cmath", "operator",
                              "builtins", "ctypes", "cffi"})
 _CONSTANT = (bool, int, float, complex, str, bytes, type(None))
-_REACHED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_REACHED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _FILE_TOKENS: dict = {}
 
 

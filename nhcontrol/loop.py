@@ -7,7 +7,7 @@ estimator or controller with the contract's signals drops in.
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 

@@ -47,8 +47,13 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import (BrokenExecutor, Executor, ProcessPoolExecutor,
-                                ThreadPoolExecutor, as_completed)
+from concurrent.futures import (
+    BrokenExecutor,
+    Executor,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    as_completed,
+)
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,16 +61,17 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from .checks import check_memory, number, output_times, pose, solver_options, whole
+from .checks import overrides as check_params
+from .checks import seed as check_seed
+from .exceptions import KernelError, ParameterError
 from .fast import FastLoop, check_overrides, fast_loop, integrate, signals, step_samples
+from .io import _fault_point, atomic_path, result_set
 from .metrics import metrics
 from .outcomes import LABELS, Outcome
 from .response import versions
-from .exceptions import KernelError, ParameterError
-from .io import _fault_point, atomic_path, result_set
 from .run import RUN_DEFAULTS, run
 from .simulate import build
-from .checks import check_memory, number, output_times, overrides as check_params, pose
-from .checks import seed as check_seed, solver_options, whole
 from .spec import resolve
 from .systems.wmr import WMRParameters
 

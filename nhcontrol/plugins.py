@@ -18,13 +18,24 @@ See ``docs/extending.md`` for a worked example (the super-twisting observer).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
-from .exceptions import KernelError, RegistryError
-from .registry import (CONTROLLERS, ESTIMATOR_NEEDS, ESTIMATORS, REFERENCES, SYSTEMS,
-                       ControllerEntry, EstimatorEntry, LinearForm, ReferenceEntry, SystemEntry,
-                       TradeoffForm)
 from .blocks.signals import ESTIMATE_SIGNALS
+from .exceptions import KernelError, RegistryError
+from .registry import (
+    CONTROLLERS,
+    ESTIMATOR_NEEDS,
+    ESTIMATORS,
+    REFERENCES,
+    SYSTEMS,
+    ControllerEntry,
+    EstimatorEntry,
+    LinearForm,
+    ReferenceEntry,
+    SystemEntry,
+    TradeoffForm,
+)
 from .simulate import blocks_of
 from .spec import resolve
 

@@ -45,8 +45,9 @@ import re
 import sys
 import threading
 import warnings
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Generic, Iterator, Mapping, TypeVar
+from typing import Any, Generic, TypeVar
 
 from .exceptions import PluginWarning, RegistryError
 

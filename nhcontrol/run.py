@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
-from .checks import method as check_method, overrides, solver_options
+from .checks import method as check_method
+from .checks import overrides, solver_options
 from .exceptions import KernelError, SimulationError
-from .fast import FastLoop, RunWatch, check_overrides, fast_loop, integrate, signals
-from .fast import step_samples
+from .fast import FastLoop, RunWatch, check_overrides, fast_loop, integrate, signals, step_samples
 from .outcomes import Outcome, error, outcome
 from .sampled import sample_grid
 
@@ -87,7 +87,7 @@ class Run:
     def ok(self) -> bool:
         return self.outcome is Outcome.OK
 
-    def check(self) -> "Run":
+    def check(self) -> Run:
         """This run, or its :class:`SimulationError` raised if it failed."""
         if self.error is not None:
             raise self.error

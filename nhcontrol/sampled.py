@@ -13,7 +13,7 @@ discrete convention).
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import control as ct
 import numpy as np

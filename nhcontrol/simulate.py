@@ -21,18 +21,19 @@ import numpy as np
 
 from .blocks.actuators import APPLIED_TORQUE
 from .blocks.delay import COMPUTED_TORQUE, computation_delay
-from .blocks.estimators.discrete import form_of
 from .blocks.disturbance import disturbance_source
+from .blocks.estimators.discrete import form_of
 from .blocks.references import reference_generator
 from .blocks.sensors import encoders, pose_sensor, sensor, wheel_angles
+from .checks import check_memory as _check_memory
+from .checks import method as check_method
+from .checks import output_times, overrides, pose, solver_options
 from .loop import closed_loop
 from .registry import CONTROLLERS, ESTIMATORS
+from .response import closed_loop_response
 from .run import RUN_DEFAULTS, run
 from .sampled import sampled
-from .checks import check_memory as _check_memory, method as check_method, output_times
-from .checks import overrides, pose, solver_options
 from .spec import DEFAULT_SAMPLE_TIME, LoopSpec, given_settings, initial_state, resolve
-from .response import closed_loop_response
 
 __all__ = ["check_memory", "simulate", "build", "run_loop", "LoopSetup", "CONTROLLERS", "ESTIMATORS"]
 

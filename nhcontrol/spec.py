@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .checks import number, pose, seed as check_seed, whole
+from .checks import number, pose, whole
+from .checks import seed as check_seed
 from .exceptions import ParameterError
 from .registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 
@@ -189,7 +190,7 @@ class LoopSpec:
         return any(v is not None for v in (self.pose_period, self.pose_latency,
                                            self.pose_dropout))
 
-    def replace(self, **changes) -> "LoopSpec":
+    def replace(self, **changes) -> LoopSpec:
         """A copy with some fields changed (not re-checked: use :func:`resolve` for user input)."""
         return replace(self, **changes)
 

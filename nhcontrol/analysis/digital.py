@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import Sequence
 
 import control as ct
 import numpy as np
@@ -541,7 +541,7 @@ def max_sample_time(parts: dict, observer: str = "rk4", plant: str = "zoh",
     grid = np.geomspace(ts_min, ts_max, 120)
     if _radius(parts, grid[0], observer, plant) >= 1:
         raise ValueError(f"the sampled loop is unstable already at Ts = {ts_min:g} s")
-    for lo, hi in zip(grid[:-1], grid[1:]):
+    for _lo, hi in zip(grid[:-1], grid[1:]):
         if _radius(parts, hi, observer, plant) >= 1:
             break
     else:

@@ -28,7 +28,7 @@ measures it.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np

@@ -43,15 +43,21 @@ with those blocks.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Mapping
 
 import control as ct
 import numpy as np
 
-from ..blocks.bsmc import (ESTIMATE_SIGNALS, BSMCGains, bsmc_controller, bsmc_terms,
-                           estimate_to_normal, TERM_NAMES)
+from ..blocks.bsmc import (
+    ESTIMATE_SIGNALS,
+    TERM_NAMES,
+    BSMCGains,
+    bsmc_controller,
+    bsmc_terms,
+    estimate_to_normal,
+)
 from ..blocks.references import REF_SIGNALS, Path, get_path, reference_generator
 from ..blocks.sensors import sensor
 from ..registry import ESTIMATORS, SYSTEMS
@@ -217,9 +223,8 @@ class AnalysisConfig:
         if unknown:
             raise ValueError(f"unknown observer gain(s) {sorted(unknown)} for the "
                              f"{self.estimator!r} estimator; known: {', '.join(names) or 'none'}")
-        self.spec  # resolve's checks, e.g. a system without a block for this estimator
-        self.bsmc_gains  # validate now, with BSMCGains' own messages
-        self.observer_gains
+        # validate now, with resolve's and the gains classes' own messages
+        _ = (self.spec, self.bsmc_gains, self.observer_gains)
 
     @property
     def entry(self):

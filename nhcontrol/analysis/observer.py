@@ -27,7 +27,7 @@ HGO with ε = √(2δ), hi1 = ki1, hi2 = 2 ki2 and the same Lη.
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import control as ct
 import numpy as np

@@ -19,7 +19,7 @@ discriminant is computed from the linearized 2×2 heading block (trace² −
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

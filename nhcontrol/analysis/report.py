@@ -8,17 +8,32 @@ way they are infinite.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Sequence
 
 import control as ct
 import numpy as np
 
-from .loops import (BREAKS, AnalysisConfig, analysis_loop, close_loop, linearize,
-                    operating_point, reference_observer, rescaled_loop)
 from .digital import delay_margins, sample_time_margins
-from .margins import (frequency_grid, gain_margin_check, is_hurwitz, mimo_disk_margin,
-                      nyquist_count, siso_margins, stable_gain_interval)
+from .loops import (
+    BREAKS,
+    AnalysisConfig,
+    analysis_loop,
+    close_loop,
+    linearize,
+    operating_point,
+    reference_observer,
+    rescaled_loop,
+)
+from .margins import (
+    frequency_grid,
+    gain_margin_check,
+    is_hurwitz,
+    mimo_disk_margin,
+    nyquist_count,
+    siso_margins,
+    stable_gain_interval,
+)
 from .observer import DEFAULT_EPS_SWEEP, hgo_pole_check
 from .posture import heading_analysis, heading_loop
 from .tradeoff import TradeoffResult, plot_tradeoff, tradeoff_csv, tradeoff_sweep
@@ -130,7 +145,7 @@ def break_margins(cfg: AnalysisConfig, brk: str, x_op: np.ndarray,
         for side in ("upper", "lower"):
             gm = m[f"gain_margin_{side}"]
             checks[side] = gain_margin_check(
-                lambda k: rescaled_loop(cfg, brk, (j,), k, x_op).A, gm, rel)
+                lambda k, j=j: rescaled_loop(cfg, brk, (j,), k, x_op).A, gm, rel)
         m["time_domain"] = {"stable_gain_interval": list(stable_gain_interval(G)), **checks}
         m["nyquist"] = nyquist_count(L, omega)
         channels.append({"channel": name, "break_input": BREAKS[brk][0][j], **m})

@@ -29,9 +29,9 @@ diverged
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -290,8 +290,8 @@ def run_point(reference: str, estimator: str, eps: float, noise: float, seed: in
     kernel raises on a blown-up state (the errors then None). Bad settings
     raise before the run.
     """
-    from ..simulate import simulate
     from ..scenarios import get_scenario
+    from ..simulate import simulate
     t_final = get_scenario(reference).t_final if t_final is None else float(t_final)
     row = {"reference": reference, "estimator": estimator, "eps": float(eps),
            "noise": float(noise), "seed": int(seed), "t_final": t_final}

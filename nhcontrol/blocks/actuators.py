@@ -22,8 +22,9 @@ feedthrough), so an actuator never closes an algebraic loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -175,7 +176,7 @@ class DCMotorParameters:
 
     @classmethod
     def from_datasheet(cls, stall_torque, stall_current, no_load_speed, voltage, gear_ratio,
-                       electrical_time_constant, i_max=None, wc=2000.0) -> "DCMotorParameters":
+                       electrical_time_constant, i_max=None, wc=2000.0) -> DCMotorParameters:
         """Motor constants from a geared motor's datasheet (output-shaft figures).
 
         R = V/i_stall; ke N = V/ω0 (no-load friction neglected); kt = ke (SI);

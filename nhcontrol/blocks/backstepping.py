@@ -61,8 +61,19 @@ from ..kernel import kernel, wrap_angle
 from ..registry import CONTROLLERS, ControllerEntry
 from ..systems.model import bind_kernels, nominal_of
 from ..systems.wmr import WMRParameters, linearizing_torque
-from .bsmc import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, POSTURE_GAINS, TRACKING_GAINS, BSMCGains, clip_torque, coerce_gains,
-                   controller_check, controller_params, estimate_to_normal, position_chain)
+from .bsmc import (
+    CONTROLLER_INPUTS,
+    CONTROLLER_OUTPUTS,
+    POSTURE_GAINS,
+    TRACKING_GAINS,
+    BSMCGains,
+    clip_torque,
+    coerce_gains,
+    controller_check,
+    controller_params,
+    estimate_to_normal,
+    position_chain,
+)
 from .compiled import BlockKernels, compiled_block
 
 __all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
@@ -123,7 +134,7 @@ class BacksteppingGains:
         _check("tau_max", self.tau_max, "> 0 (inf: no bound)", lambda v: v > 0)
 
     @classmethod
-    def from_bsmc(cls, gains: BSMCGains, **overrides) -> "BacksteppingGains":
+    def from_bsmc(cls, gains: BSMCGains, **overrides) -> BacksteppingGains:
         """The documented gain rule: the same loop as the BSMC inside its boundary layers.
 
         k1, k3, k4, δ, τmax are copied; c_i = γ_i/μ_i; λ1 = k1²/4, λ2 = k3²/4
@@ -136,7 +147,7 @@ class BacksteppingGains:
         return cls(**base)
 
     @classmethod
-    def posture(cls, **overrides) -> "BacksteppingGains":
+    def posture(cls, **overrides) -> BacksteppingGains:
         """:meth:`from_bsmc` of the paper's posture BSMC gains (``BSMCGains.posture()``)."""
         return cls.from_bsmc(BSMCGains.posture(), **overrides)
 

@@ -146,7 +146,7 @@ class BSMCGains:
         return {f"{prefix}{k}": v for k, v in asdict(self).items()}
 
     @classmethod
-    def posture(cls, **overrides) -> "BSMCGains":
+    def posture(cls, **overrides) -> BSMCGains:
         """The paper's posture-stabilization gains (Section 8), with a small
         damping δ as the end-of-manoeuvre guard (see module docstring)."""
         base = dict(k1=2.5, k3=8.0, k4=7.0, a1=0.7, a2=0.7, gamma1=12.0, gamma2=150.0,

@@ -32,8 +32,8 @@ and a closed loop evaluates its kernels about ten thousand times a run
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
 import control as ct
 import numpy as np

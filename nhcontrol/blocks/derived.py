@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import TYPE_CHECKING, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import control as ct
 import numpy as np
@@ -71,7 +72,13 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     ValueError
         If a state named ``v`` or ``omega`` is not the body speed of that name.
     """
-    from ..systems.derived import _finite_check, _vector, output_kernel, plant_kernels, system_params
+    from ..systems.derived import (
+        _finite_check,
+        _vector,
+        output_kernel,
+        plant_kernels,
+        system_params,
+    )
     if len(inputs) != system.k or len(disturbances) != system.k:
         raise ValueError(f"{system.name} has {system.k} inputs: give {system.k} input and "
                          f"disturbance names, got {list(inputs)}, {list(disturbances)}")

@@ -8,8 +8,7 @@ import numpy as np
 from ..kernel import kernel
 from ..registry import SYSTEMS, SystemEntry
 from ..systems.model import BODY_SPEEDS
-from ..systems.wmr import (PARAMETER_NAMES, WMRModel, WMRParameters, plant_derivative,
-                           wheel_to_body)
+from ..systems.wmr import PARAMETER_NAMES, WMRModel, WMRParameters, plant_derivative, wheel_to_body
 from .compiled import BlockKernels, compiled_block
 
 __all__ = ["wmr_plant", "wmr_plant_rhs", "wmr_plant_rhs_tuple", "state_output",

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import control as ct
 import numpy as np
@@ -116,7 +116,7 @@ def _is_jitted(fn) -> bool:
     return hasattr(fn, "py_func") and hasattr(fn, "signatures")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _flat_path_kernel(path_kernel):
     """Block kernel of a user's compiled path kernel ``(t, pp) -> (dx, dy)``."""
     @njit(error_model="numpy")
@@ -188,7 +188,7 @@ def path_from_callable(fun: Callable[[float], tuple], name: str = "custom") -> P
     return Path(name, lambda t, pp: tuple(np.asarray(a, float) for a in fun(t)), np.zeros(0))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _no_parameters(fun):
     @njit(error_model="numpy")
     def path_kernel(t, pp):

@@ -19,7 +19,7 @@ Timing and the estimators' reaction: ``docs/sensors.md``.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np

@@ -12,7 +12,7 @@ from ..analysis.observer import DEFAULT_EPS_SWEEP
 from ..analysis.report import analysis_files
 from ..io import result_set
 from ..registry import ESTIMATORS, SYSTEMS
-from .args import out_dir, finite_float, float_list, name_value, positive_float, positive_int
+from .args import finite_float, float_list, name_value, out_dir, positive_float, positive_int
 
 
 class _AnalysisChoices:

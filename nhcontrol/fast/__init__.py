@@ -76,7 +76,7 @@ class FastLoop:
         """
         return pack_parameters(self.module.module, self.param_values)
 
-    def with_params(self, overrides: dict) -> "FastLoop":
+    def with_params(self, overrides: dict) -> FastLoop:
         """The same loop with some params (by their names in the loop's params) changed."""
         values = []
         for names, vals in zip(self.param_names, self.param_values):

@@ -23,11 +23,9 @@ import math
 import weakref
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numba.core.dispatcher import Dispatcher
 from numba.core.types import CompileResultWAP
-
-from numba import types
 
 from .. import kernel as _kernel
 from . import ahead

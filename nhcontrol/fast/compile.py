@@ -418,7 +418,7 @@ def _importable(fn) -> tuple[str, str] | None:
 
 _MEMO: dict[str, LoopModule] = {}
 #: Per built loop: the source and digest are not remade on every run.
-_BUILT: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_BUILT: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def compile_loop(loop, position=("plant_x", "plant_y")) -> tuple[LoopModule, list[_Block]]:

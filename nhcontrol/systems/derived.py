@@ -26,7 +26,7 @@ T not a diffeomorphism) are checked by ``nonholonomic.py``.
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import sympy as sp

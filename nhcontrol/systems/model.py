@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import types
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 from numba import njit
@@ -167,10 +167,10 @@ class DerivedParameters:
     def array(self) -> np.ndarray:
         return np.array(self.values, dtype=float)
 
-    def scaled(self, factor: float) -> "DerivedParameters":
+    def scaled(self, factor: float) -> DerivedParameters:
         return DerivedParameters(self.names, tuple(float(v) * factor for v in self.values))
 
-    def with_values(self, values) -> "DerivedParameters":
+    def with_values(self, values) -> DerivedParameters:
         """These parameters with some replaced by name; a ParameterError for an unknown one."""
         unknown = [k for k in values if k not in self.names]
         if unknown:
@@ -179,7 +179,7 @@ class DerivedParameters:
         return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v)) for n, v in
                                                    zip(self.names, self.values)))
 
-    def sample(self, rng: np.random.Generator, uncertainty: float) -> "DerivedParameters":
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> DerivedParameters:
         """Each value uniform within ±``uncertainty`` of these."""
         draws = rng.uniform(1 - uncertainty, 1 + uncertainty, len(self.values))
         return DerivedParameters(self.names, tuple(float(v) * d for v, d in

@@ -30,8 +30,9 @@ small for any number of inputs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cached_property
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import sympy as sp
@@ -310,7 +311,7 @@ class NonholonomicSystem:
 
     # --- normal form ---------------------------------------------------------
 
-    def normal_form(self, outputs=None, internal=None) -> "NormalForm":
+    def normal_form(self, outputs=None, internal=None) -> NormalForm:
         """The normal form of Eqs. 11–19 for outputs ``h(q)`` and internal ``ψ(q)``.
 
         Without arguments, the defaults given at construction are used (and
@@ -322,7 +323,7 @@ class NonholonomicSystem:
                           self._default_internal if internal is None else internal)
 
     @cached_property
-    def _default_normal_form(self) -> "NormalForm":
+    def _default_normal_form(self) -> NormalForm:
         return NormalForm(self, self._default_outputs, self._default_internal)
 
 

@@ -16,10 +16,11 @@ disturbance entering as τ − τd (Eq. 6 has ``+ B τd`` on the left)::
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Mapping
 
 import numpy as np
+
 from ..exceptions import ParameterError
 from ..kernel import kernel
 
@@ -99,7 +100,7 @@ class WMRParameters:
         """m d / I, the Coriolis coupling."""
         return self.m * self.d / self.I
 
-    def scaled(self, factor: float | Mapping[str, float]) -> "WMRParameters":
+    def scaled(self, factor: float | Mapping[str, float]) -> WMRParameters:
         """Perturbed parameters: every value times ``factor``.
 
         Parameters
@@ -117,7 +118,7 @@ class WMRParameters:
             factors = dict.fromkeys(PARAMETER_NAMES, factor)
         return WMRParameters(**{n: getattr(self, n) * factors[n] for n in PARAMETER_NAMES})
 
-    def with_values(self, values: Mapping[str, float]) -> "WMRParameters":
+    def with_values(self, values: Mapping[str, float]) -> WMRParameters:
         """These parameters with some replaced by name (``{"m": 4.4}``).
 
         Raises
@@ -133,7 +134,7 @@ class WMRParameters:
                                  f"{', '.join(PARAMETER_NAMES)}")
         return replace(self, **values)
 
-    def sample(self, rng: np.random.Generator, uncertainty: float) -> "WMRParameters":
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> WMRParameters:
         """Draw true parameters uniformly within ±``uncertainty`` of these.
 
         Parameters
@@ -153,7 +154,7 @@ class WMRParameters:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float], prefix: str,
-                    default: "WMRParameters | None" = None) -> "WMRParameters":
+                    default: WMRParameters | None = None) -> WMRParameters:
         """Inverse of :meth:`to_params`; names not in ``params`` keep ``default``."""
         base = asdict(default or cls())
         return cls(**{k: params.get(f"{prefix}{k}", v) for k, v in base.items()})

@@ -9,7 +9,7 @@ diagram and nothing else.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

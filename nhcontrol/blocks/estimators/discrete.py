@@ -39,7 +39,7 @@ to zero), so the observer predicts through a dropout. See
 from __future__ import annotations
 
 import itertools
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import control as ct
 import numpy as np

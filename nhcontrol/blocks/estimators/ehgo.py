@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import control as ct
 import numpy as np
@@ -12,11 +12,23 @@ from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
 from ...systems.model import nominal_of
 from ...systems.wmr import WMRParameters, nf_derivative
-from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block,
-                     validate_observer_gains)
+from .common import (
+    XHAT0_TRACKING,
+    held_terms,
+    measured_errors,
+    observer_block,
+    validate_observer_gains,
+)
 from .discrete import discrete_block, discretize, explicit_form, explicit_update, zeroing
-from .hgo import (HGO_POSTURE, HGO_STATES, HGO_TRACKING, hgo_estimator,
-                  hgo_gains, hgo_initial_state, zoh_coefficients)
+from .hgo import (
+    HGO_POSTURE,
+    HGO_STATES,
+    HGO_TRACKING,
+    hgo_estimator,
+    hgo_gains,
+    hgo_initial_state,
+    zoh_coefficients,
+)
 
 __all__ = ["EHGO_STATES", "EHGO_GAIN_NAMES", "EHGO_PREFIX", "EHGO_TRACKING", "EHGO_POSTURE",
            "ehgo_rhs", "extended_gains", "extend_hgo_gains", "validate_ehgo_gains",

@@ -7,7 +7,7 @@ unknown input σ (see :func:`nhcontrol.analysis.velocity_error_bound`).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np
@@ -16,10 +16,23 @@ from ...kernel import kernel
 from ...registry import ESTIMATORS, EstimatorEntry, LinearForm, TradeoffForm
 from ...systems.model import nominal_of
 from ...systems.wmr import WMRParameters, nf_derivative, pose_coordinates
-from .common import (XHAT0_TRACKING, held_terms, measured_errors, observer_block, pose_guess,
-                     validate_observer_gains)
-from .discrete import (discrete_block, discretize, explicit_form, explicit_update, zeroing,
-                       zoh_chain, zoh_map)
+from .common import (
+    XHAT0_TRACKING,
+    held_terms,
+    measured_errors,
+    observer_block,
+    pose_guess,
+    validate_observer_gains,
+)
+from .discrete import (
+    discrete_block,
+    discretize,
+    explicit_form,
+    explicit_update,
+    zeroing,
+    zoh_chain,
+    zoh_map,
+)
 
 __all__ = ["HGO_STATES", "HGO_GAIN_NAMES", "HGO_PREFIX", "HGO_TRACKING", "HGO_POSTURE", "hgo_rhs",
            "hgo_injection", "validate_hgo_gains", "hgo_initial_state", "hgo_estimator",

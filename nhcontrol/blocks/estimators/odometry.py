@@ -8,7 +8,7 @@ theta_meas, meas_fresh``) and :func:`~nhcontrol.blocks.sensors.encoders`
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np

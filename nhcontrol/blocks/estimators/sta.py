@@ -14,7 +14,7 @@ observer (sta)".
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np
