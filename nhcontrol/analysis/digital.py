@@ -541,7 +541,7 @@ def max_sample_time(parts: dict, observer: str = "rk4", plant: str = "zoh",
     grid = np.geomspace(ts_min, ts_max, 120)
     if _radius(parts, grid[0], observer, plant) >= 1:
         raise ValueError(f"the sampled loop is unstable already at Ts = {ts_min:g} s")
-    for _lo, hi in zip(grid[:-1], grid[1:]):
+    for lo, hi in zip(grid[:-1], grid[1:]):  # noqa: B007 (lo: the bracket after the break)
         if _radius(parts, hi, observer, plant) >= 1:
             break
     else:
