@@ -131,6 +131,37 @@ class Path:
     """A named reference: a kernel ``(t, pp) -> (dx, dy)`` and its parameters.
 
     ``kernel is None`` means posture stabilization (the zero reference).
+    Build one with :func:`circle`, :func:`lemniscate`, :func:`posture` or
+    :func:`path_from_callable`; calling it gives the reference vector.
+
+    Parameters
+    ----------
+    name : str
+        Name of the path (``"circle"``, ``"custom"`` …).
+    kernel : callable or None
+        ``kernel(t, pp) -> (dx, dy)``: the path coordinates ``xr, yr`` and
+        their first four time derivatives, two arrays of 5. A numba function
+        runs on the compiled fast path; None is the zero reference.
+    pp : ndarray
+        The parameters passed to ``kernel`` (they become the reference
+        block's params ``ref_pp0, ref_pp1, …``).
+
+    Notes
+    -----
+    ``path(t)`` returns the 11 signals of :data:`REF_SIGNALS` at time
+    ``t``: the pose ``xr, yr, θr``, the speeds ``vr, ωr``, the normal-form
+    references ``ηr, ξ2,1r, ξ2,2r`` and ``ω̇r, ω̈r, ξ̇2,2r``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import circle
+    >>> path = circle(radius=2.0, rate=0.1)
+    >>> path.name, path.is_posture
+    ('circle', False)
+    >>> r = path(0.0)
+    >>> print(np.round(r[:5], 4))  # x_ref, y_ref, theta_ref, v_ref, omega_ref
+    [2.     0.     1.5708 0.2    0.1   ]
     """
 
     name: str
@@ -158,21 +189,95 @@ class Path:
 
 
 def circle(radius: float = 1.0, rate: float = 0.05) -> Path:
-    """xr = R cos(w t), yr = R sin(w t) (the paper's Fig. 4: R = 1 m, w = 0.05 rad/s)."""
+    """A circle: xr = R cos(w t), yr = R sin(w t).
+
+    The paper's Fig. 4 reference (R = 1 m, w = 0.05 rad/s), travelled
+    counter-clockwise from (R, 0) at the speed vr = R w.
+
+    Parameters
+    ----------
+    radius : float
+        Radius R [m], finite > 0.
+    rate : float
+        Angular rate w [rad/s], finite > 0.
+
+    Returns
+    -------
+    Path
+        A sinusoidal path (compiled on the fast path) named ``"circle"``.
+
+    Raises
+    ------
+    ValueError
+        If ``radius`` or ``rate`` is not a finite positive number.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import circle
+    >>> path = circle()
+    >>> t = np.pi / 2 / 0.05  # a quarter turn
+    >>> print(np.round(path(t)[:5], 4))  # x_ref, y_ref, theta_ref, v_ref, omega_ref
+    [0.     1.     3.1416 0.05   0.05  ]
+    """
     _positive(radius=radius, rate=rate)
     return Path("circle", sinusoid_path,
                 np.array([radius, rate, math.pi / 2, 0.0, radius, rate, 0.0, 0.0]))
 
 
 def lemniscate(amplitude: float = 1.0, rate: float = 0.04) -> Path:
-    """xr = A sin(w t), yr = A sin(2 w t) (the paper's Fig. 2: A = 1, w = 0.04 rad/s)."""
+    """A figure eight: xr = A sin(w t), yr = A sin(2 w t).
+
+    The paper's Fig. 2 reference (A = 1 m, w = 0.04 rad/s).
+
+    Parameters
+    ----------
+    amplitude : float
+        Amplitude A [m], finite > 0.
+    rate : float
+        Angular rate w [rad/s], finite > 0 (one loop of the eight takes
+        2π / w).
+
+    Returns
+    -------
+    Path
+        A sinusoidal path (compiled on the fast path) named ``"lemniscate"``.
+
+    Raises
+    ------
+    ValueError
+        If ``amplitude`` or ``rate`` is not a finite positive number.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import lemniscate
+    >>> path = lemniscate()
+    >>> r = path(0.0)  # at the origin, heading atan2(2 A w, A w)
+    >>> print(np.round(r[:5], 4))  # x_ref, y_ref, theta_ref, v_ref, omega_ref
+    [0.     0.     1.1071 0.0894 0.    ]
+    """
     _positive(amplitude=amplitude, rate=rate)
     return Path("lemniscate", sinusoid_path,
                 np.array([amplitude, rate, 0.0, 0.0, amplitude, 2 * rate, 0.0, 0.0]))
 
 
 def posture() -> Path:
-    """The zero reference: stabilize the pose (0, 0, 0)."""
+    """The zero reference: stabilize the pose (0, 0, 0).
+
+    Returns
+    -------
+    Path
+        A path named ``"posture"`` with no kernel and no parameters; every
+        reference signal is 0 at all times.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import posture
+    >>> path = posture()
+    >>> path.is_posture, path(3.0).tolist() == [0.0] * 11
+    (True, True)
+    """
     return Path("posture", None, np.zeros(0))
 
 
@@ -182,6 +287,33 @@ def path_from_callable(fun: Callable[[float], tuple], name: str = "custom") -> P
 
     A ``numba.njit`` function runs compiled on the fast path too; a plain
     Python function runs on the python-control path.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(t) -> (dx, dy)`` with ``dx = (xr, ẋr, ẍr, x⃛r, x⁗r)`` at time
+        ``t`` [s], and ``dy`` likewise. The path must not stop (vr > 0):
+        the heading is the direction of its tangent.
+    name : str
+        Name of the path.
+
+    Returns
+    -------
+    Path
+        The path, with no parameters (``pp`` is empty).
+
+    Examples
+    --------
+    A straight line along y = x at 0.1 m/s in each axis:
+
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import path_from_callable
+    >>> def line(t):
+    ...     d = np.array([0.1 * t, 0.1, 0.0, 0.0, 0.0])
+    ...     return d, d
+    >>> path = path_from_callable(line, name="diagonal")
+    >>> print(np.round(path(10.0)[:5], 4))  # x_ref, y_ref, theta_ref, v_ref, omega_ref
+    [1.     1.     0.7854 0.1414 0.    ]
     """
     if _is_jitted(fun):
         return Path(name, _no_parameters(fun), np.zeros(0))
@@ -216,7 +348,36 @@ def reference_generator(reference: str | Path = "circle", name: str = "reference
     Parameters
     ----------
     reference : str or Path
-        ``"circle"``, ``"lemniscate"``, ``"posture"`` or a :class:`Path`.
+        ``"circle"``, ``"lemniscate"``, ``"posture"`` (the presets at their
+        default parameters) or a :class:`Path`.
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        No inputs and no states; outputs the 11 reference signals
+        ``x_ref, y_ref, theta_ref, v_ref, omega_ref, eta_r, xi21_r, xi22_r,
+        domega_r, ddomega_r, dxi22_r``. A compiled path's parameters become
+        the params ``ref_pp0, ref_pp1, …``; a plain Python path gives a
+        python-control block without kernels (no fast path).
+
+    Raises
+    ------
+    ValueError
+        If ``reference`` is neither a preset name nor a :class:`Path`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import reference_generator
+    >>> ref = reference_generator("circle")
+    >>> ref.ninputs, ref.output_labels[:5]
+    (0, ['x_ref', 'y_ref', 'theta_ref', 'v_ref', 'omega_ref'])
+    >>> ref.params["ref_pp0"], ref.params["ref_pp1"]  # radius and rate
+    (1.0, 0.05)
+    >>> print(np.round(ref.output(0.0, [], [])[:5], 4))
+    [1.     0.     1.5708 0.05   0.05  ]
     """
     path = get_path(reference)
     out = path.block_kernel
