@@ -47,11 +47,47 @@ def _finite_values(p):
 
 def disturbance_source(amplitude: float = 5.0, frequency: float = 3.0, phase: float = 0.0,
                        name: str = "disturbance") -> ct.NonlinearIOSystem:
-    """A source block with outputs ``taud_r, taud_l`` (the same sinusoid on both wheels).
+    r"""A source block with outputs ``taud_r, taud_l`` (the same sinusoid on both wheels).
+
+    .. math::
+
+        \tau_{d,r}(t) = \tau_{d,l}(t) = a \sin(w t + \varphi)
 
     ``amplitude=0`` switches the disturbance off. The values become the block's
     params ``dist_amplitude, dist_frequency, dist_phase`` (a Monte Carlo draws
     the phase).
+
+    Parameters
+    ----------
+    amplitude : float
+        Amplitude a [N·m], finite (default the paper's 5).
+    frequency : float
+        Angular frequency w [rad/s], finite (default the paper's 3).
+    phase : float
+        Phase φ [rad], finite.
+    name : str
+        Block name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        No inputs and no states; outputs ``taud_r, taud_l``.
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite (also for an override through ``params=``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import disturbance_source
+    >>> dist = disturbance_source()
+    >>> dist.output_labels, dist.params
+    (['taud_r', 'taud_l'], {'dist_amplitude': 5.0, 'dist_frequency': 3.0, 'dist_phase': 0.0})
+    >>> t = np.pi / 6  # 3 t = pi / 2: the peak
+    >>> print(dist.output(t, [], []))
+    [5. 5.]
     """
     _finite_values((amplitude, frequency, phase))
     kernels = BlockKernels(out=disturbance_output_tuple, feedthrough=False,

@@ -69,6 +69,39 @@ def wmr_plant(params: WMRParameters | None = None, name: str = "plant") -> ct.No
         body speeds ``v, omega`` (:data:`BODY_SPEEDS`); inputs
         ``tau_r, tau_l`` (control torques) and ``taud_r, taud_l``
         (disturbance torques, entering as τ − τd).
+
+    Raises
+    ------
+    ValueError
+        If a parameter overridden through ``params=`` is not a finite
+        positive number.
+
+    See Also
+    --------
+    derived_plant : the same plant from its symbolic description.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import wmr_plant
+    >>> plant = wmr_plant()
+    >>> plant.state_labels
+    ['x', 'y', 'theta', 'omega_r', 'omega_l']
+    >>> plant.input_labels
+    ['tau_r', 'tau_l', 'taud_r', 'taud_l']
+    >>> plant.output_labels[-2:]
+    ['v', 'omega']
+    >>> plant.params
+    {'plant_r': 0.05, 'plant_m': 4.0, 'plant_L': 0.135, 'plant_d': 0.05, 'plant_I': 2.5}
+
+    Both wheels at 1 rad/s, no torque: the robot rolls straight ahead at
+    r ϖ = 0.05 m/s.
+
+    >>> x = [0.0, 0.0, 0.0, 1.0, 1.0]
+    >>> print(plant.dynamics(0.0, x, np.zeros(4)))
+    [0.05 0.   0.   0.   0.  ]
+    >>> print(plant.output(0.0, x, np.zeros(4))[-2:])  # v, omega
+    [0.05 0.  ]
     """
     params = params or WMRParameters()
     kernels = BlockKernels(out=state_output_tuple, rhs=wmr_plant_rhs_tuple, feedthrough=False,
