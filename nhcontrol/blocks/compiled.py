@@ -67,6 +67,33 @@ class BlockKernels:
         once the inputs it reads are known, which is what breaks the loop's
         algebraic cycle (an estimator that reads the measured pose but not
         the torques it is also given).
+
+    Notes
+    -----
+    Every kernel has the signature ``(t, x, u, p)`` with float ``t`` and
+    float arrays ``x`` (states), ``u`` (inputs) and ``p`` (the values of
+    ``params``, then any fixed table of :func:`compiled_block`), and returns
+    an array or a tuple of floats. :func:`compiled_block` wraps the kernels
+    into a python-control block; the fast path calls them directly.
+
+    Examples
+    --------
+    The kernels of a first-order lag ``ẋ = (u − x) / T``, ``y = x``:
+
+    >>> import numpy as np
+    >>> from numba import njit
+    >>> from nhcontrol.blocks import BlockKernels
+    >>> @njit
+    ... def lag_out(t, x, u, p):
+    ...     return np.array([x[0]])
+    >>> @njit
+    ... def lag_rhs(t, x, u, p):
+    ...     return np.array([(u[0] - x[0]) / p[0]])
+    >>> lag = BlockKernels(out=lag_out, rhs=lag_rhs, params=("lag_T",), feedthrough=False)
+    >>> lag.step is lag_rhs, lag.reads(["u"])
+    (True, [])
+    >>> BlockKernels(out=lag_out, feedthrough=("u2",)).reads(["u1", "u2"])
+    [1]
     """
 
     out: Callable
@@ -153,8 +180,11 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
     Parameters
     ----------
     kernels : BlockKernels
+        The block's compiled kernels; ``kernels.params`` names the entries of
+        the kernel vector ``p``.
     inputs, outputs, states : sequence of str
-        Signal and state names of the block.
+        Signal and state names of the block (``states`` empty for a static
+        block).
     params : dict
         Every name of ``kernels.params`` with its default value; the block's
         python-control params.
@@ -177,6 +207,42 @@ def compiled_block(kernels: BlockKernels, *, inputs: Sequence[str], outputs: Seq
     Returns
     -------
     control.NonlinearIOSystem
+        A block whose ``dynamics`` and ``output`` call the kernels with the
+        kernel vector built from its (merged) params; ``sys.kernels`` is
+        ``kernels``, for the fast path.
+
+    Raises
+    ------
+    KernelError
+        If a name of ``kernels.params`` has no default, ``dt`` and
+        ``kernels.update`` do not come together, or (with ``check``) a
+        kernel does not fit the block's sizes.
+    ParameterError
+        When run with an override that ``validate`` refuses, or with a
+        misspelled param of this block's prefix.
+
+    Examples
+    --------
+    A first-order lag ``ẋ = (u − x) / T``, ``y = x`` with T = 0.5 s:
+
+    >>> import numpy as np
+    >>> from numba import njit
+    >>> from nhcontrol.blocks import BlockKernels, compiled_block
+    >>> @njit
+    ... def lag_out(t, x, u, p):
+    ...     return np.array([x[0]])
+    >>> @njit
+    ... def lag_rhs(t, x, u, p):
+    ...     return np.array([(u[0] - x[0]) / p[0]])
+    >>> kernels = BlockKernels(out=lag_out, rhs=lag_rhs, params=("lag_T",), feedthrough=False)
+    >>> lag = compiled_block(kernels, inputs=["u"], outputs=["y"], states=["x"],
+    ...                      params={"lag_T": 0.5}, name="lag")
+    >>> lag.state_labels, lag.params
+    (['x'], {'lag_T': 0.5})
+    >>> print(lag.dynamics(0.0, [1.0], [2.0]))
+    [2.]
+    >>> lag.kernels is kernels
+    True
     """
     names = tuple(kernels.params)
     missing = [k for k in names if k not in params]
