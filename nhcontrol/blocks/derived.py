@@ -46,11 +46,16 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     Parameters
     ----------
     system : NonholonomicSystem
+        The symbolic description (J, S, Q, M, V, B) of the system.
     params : array_like, optional
         True parameter values in ``system.params`` order (default
         ``system.nominal``); block params ``plant_<name>``.
+    name : str
+        Block name.
     inputs, disturbances : sequence of str
         Names of the n − m control and disturbance torques (τ − τd enters).
+    prefix : str
+        Prefix of the block's param names (``plant_r`` …).
     compiled : bool
         True (default): the block carries numba kernels generated from the
         sympy expressions (:func:`plant_kernels`), so it runs on the fast
@@ -69,7 +74,31 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     Raises
     ------
     ValueError
-        If a state named ``v`` or ``omega`` is not the body speed of that name.
+        If a state named ``v`` or ``omega`` is not the body speed of that name,
+        or the number of input or disturbance names is not ``system.k``.
+
+    See Also
+    --------
+    wmr_plant : the paper's WMR with hand-written kernels.
+
+    Examples
+    --------
+    The paper's WMR from its description, as the NumPy (uncompiled) block;
+    it is :func:`wmr_plant` to rounding:
+
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import derived_plant
+    >>> from nhcontrol.systems.wmr_symbolic import wmr_description
+    >>> plant = derived_plant(wmr_description(), compiled=False)
+    >>> plant.state_labels
+    ['x', 'y', 'theta', 'omega_r', 'omega_l']
+    >>> plant.input_labels
+    ['tau_r', 'tau_l', 'taud_r', 'taud_l']
+    >>> plant.params
+    {'plant_r': 0.05, 'plant_m': 4.0, 'plant_L': 0.135, 'plant_d': 0.05, 'plant_I': 2.5}
+    >>> x = [0.0, 0.0, 0.0, 1.0, 1.0]  # both wheels at 1 rad/s
+    >>> print(np.round(plant.output(0.0, x, np.zeros(4))[-2:], 12))  # v, omega
+    [0.05 0.  ]
     """
     from ..systems.derived import _finite_check, _vector, output_kernel, plant_kernels, system_params
     if len(inputs) != system.k or len(disturbances) != system.k:
@@ -135,8 +164,42 @@ def derived_system(name: str, describe: Callable, help: str = "",
                    ofb_tau_max: float | None = None) -> SystemEntry:
     """A system entry for the description ``describe()`` (a NonholonomicSystem).
 
-    ``ofb_tau_max``: its torque bound under output feedback [N·m] (default
-    the scenario's 40).
+    The entry derives the model lazily: ``describe()`` and the sympy
+    derivation (seconds) run on the first use of ``entry.model()``, once
+    per process. Register it with ``SYSTEMS.register(entry)`` to make
+    ``simulate(system=name)`` use it.
+
+    Parameters
+    ----------
+    name : str
+        The system's name in the registry.
+    describe : callable
+        ``describe() -> NonholonomicSystem``, the system's symbolic
+        description.
+    help : str
+        One-line description shown by the registry.
+    ofb_tau_max : float, optional
+        Its torque bound under output feedback [N·m] (default the
+        scenario's 40).
+
+    Returns
+    -------
+    SystemEntry
+        With ``plant(true)`` (a compiled :func:`derived_plant`), ``nominal()``
+        (the description's nominal :class:`DerivedParameters`),
+        ``initial_state`` (at rest at the pose) and ``model()`` (a cached
+        :class:`~nhcontrol.systems.derived.DerivedModel`).
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import derived_system
+    >>> from nhcontrol.systems.wmr_symbolic import wmr_description
+    >>> entry = derived_system("my_wmr", wmr_description, help="the WMR, derived",
+    ...                        ofb_tau_max=50.0)
+    >>> entry.name, entry.ofb_tau_max, entry.help
+    ('my_wmr', 50.0, 'the WMR, derived')
+    >>> entry.nominal().names
+    ('r', 'm', 'L', 'd', 'I')
     """
 
     @functools.cache

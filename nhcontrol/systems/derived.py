@@ -296,6 +296,26 @@ class DerivedModel:
     substituted into these z-coordinates symbolically (2×2 inverses only,
     no simplification) and lambdified once: one numpy call per evaluation,
     equal to :meth:`NormalForm.terms` to rounding.
+
+    Examples
+    --------
+    The paper's WMR derived from its description (sympy: a few seconds):
+
+    >>> import numpy as np
+    >>> from nhcontrol.systems.derived import DerivedModel
+    >>> from nhcontrol.systems.wmr_symbolic import wmr_description
+    >>> model = DerivedModel(wmr_description())
+    >>> model
+    DerivedModel('WMR (2,0)')
+    >>> model.state_labels
+    ('x', 'y', 'theta', 'omega_r', 'omega_l')
+    >>> p = model.parameters().array
+    >>> x = np.array([1.0, 2.0, 0.5, 1.0, 3.0])  # pose, wheel speeds 1 and 3 rad/s
+    >>> est = model.estimate_from_state(x, p)  # x, y, theta, v, omega
+    >>> print(np.round(est, 6))
+    [ 1.       2.       0.5      0.1     -0.37037]
+    >>> print(np.round(model.state_from_estimate(est, p), 12))
+    [1.  2.  0.5 1.  3. ]
     """
 
     def __init__(self, system: NonholonomicSystem, normal_form: NormalForm | None = None,

@@ -149,10 +149,34 @@ def nominal_of(model):
 class DerivedParameters:
     """The parameters of a derived system, with the methods the loop needs of them.
 
-    Attributes
+    The counterpart, for any system of the class, of
+    :class:`~nhcontrol.systems.wmr.WMRParameters`: ``array``, ``scaled``,
+    ``with_values``, ``sample`` and ``to_params`` behave alike.
+
+    Parameters
     ----------
     names : tuple of str
+        Parameter names, in the order of the description's ``params``.
     values : tuple of float
+        Their values, each finite and >= 0.
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite or negative; the message names it.
+
+    Examples
+    --------
+    >>> from nhcontrol.systems.model import DerivedParameters
+    >>> p = DerivedParameters(("m", "I"), (4.0, 2.5))
+    >>> p.array
+    array([4. , 2.5])
+    >>> p.scaled(2.0).values
+    (8.0, 5.0)
+    >>> p.with_values({"m": 5.0}).values
+    (5.0, 2.5)
+    >>> p.to_params("plant_")
+    {'plant_m': 4.0, 'plant_I': 2.5}
     """
 
     names: tuple

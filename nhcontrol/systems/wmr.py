@@ -54,10 +54,41 @@ class WMRParameters:
     Defaults are the paper's nominal values (Section 8): r = 0.05 m,
     m = 4 kg, 2L = 0.27 m, d = 0.05 m, I = 2.5 kg m².
 
+    Parameters
+    ----------
+    r : float
+        Wheel radius [m].
+    m : float
+        Total mass [kg].
+    L : float
+        Half the wheel track [m].
+    d : float
+        Offset of the centre of mass from the axle [m].
+    I : float
+        Moment of inertia about the axle mid-point [kg m²].
+
     Raises
     ------
     ValueError
         If any value is not a finite positive number; the message names it.
+
+    Notes
+    -----
+    The decoupling gains of the normal form are :attr:`P3` = L / (r I),
+    :attr:`P4` = 1 / (r m) and the Coriolis coupling :attr:`P5` = m d / I.
+
+    Examples
+    --------
+    >>> from nhcontrol.systems.wmr import WMRParameters
+    >>> p = WMRParameters()
+    >>> p.array
+    array([0.05 , 4.   , 0.135, 0.05 , 2.5  ])
+    >>> round(p.P3, 6), round(p.P4, 6), round(p.P5, 6)
+    (1.08, 5.0, 0.08)
+    >>> p.scaled(1.2).m  # +20 %
+    4.8
+    >>> p.to_params("plant_")
+    {'plant_r': 0.05, 'plant_m': 4.0, 'plant_L': 0.135, 'plant_d': 0.05, 'plant_I': 2.5}
     """
 
     r: float = 0.05
