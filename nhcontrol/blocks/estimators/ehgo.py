@@ -128,7 +128,41 @@ def is_extended(gains: Mapping[str, float]) -> bool:
 
 
 def observer_estimator(gains: Mapping[str, float], **kwargs) -> ct.NonlinearIOSystem:
-    """The HGO or the extended HGO, chosen by the names of ``gains``; ``kwargs`` as theirs."""
+    """The HGO or the extended HGO, chosen by the names of ``gains``; ``kwargs`` as theirs.
+
+    Parameters
+    ----------
+    gains : mapping of str to float
+        The observer's gains by name: those of :func:`hgo_estimator`
+        (``h11, h12, h21, h22, eps1, eps2, L_eta``) or of
+        :func:`ehgo_estimator` (``a11 … a23, eps1, eps2, L_eta``). Names
+        ``a13`` and ``a23`` select the extended HGO.
+    **kwargs
+        Further arguments of the chosen factory (``p0``, ``xhat0``,
+        ``name``, ``model``).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        The block of :func:`hgo_estimator` or :func:`ehgo_estimator`.
+
+    Raises
+    ------
+    TypeError
+        If ``gains`` has a name the chosen factory does not take.
+    ValueError
+        As the chosen factory, for a bad gain.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import observer_estimator
+    >>> from nhcontrol.blocks.estimators import EHGO_TRACKING, HGO_TRACKING
+    >>> observer_estimator(HGO_TRACKING).nstates
+    5
+    >>> ehgo = observer_estimator(EHGO_TRACKING, name="ehgo")
+    >>> ehgo.name, ehgo.state_labels[-2:]
+    ('ehgo', ['sigma1_hat', 'sigma2_hat'])
+    """
     return (ehgo_estimator if is_extended(gains) else hgo_estimator)(**gains, **kwargs)
 
 
@@ -194,6 +228,25 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
     initial error): keep the controller's torque bound on where the HGO
     needs it. The σ̂ states are not fed to the controller; the BSMC rejects
     the disturbance itself once its velocity estimates are right.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import ehgo_estimator
+    >>> ehgo = ehgo_estimator(xhat0=(1.0, 0.0, 0.0))  # at rest at x = 1 m
+    >>> ehgo.state_labels
+    ['eta_hat', 'xi11_hat', 'xi12_hat', 'xi21_hat', 'xi22_hat', 'sigma1_hat', 'sigma2_hat']
+    >>> ehgo.output_labels
+    ['x_hat', 'y_hat', 'theta_hat', 'v_hat', 'omega_hat']
+    >>> print(ehgo.initial_state)
+    [0. 0. 0. 1. 0. 0. 0.]
+
+    A heading error e = 0.01 rad enters channel 1's chain with the gains
+    a11/ε1, a12/ε1² and a13/ε1³:
+
+    >>> dz = ehgo.dynamics(0.0, ehgo.initial_state, [1.0, 0.0, 0.01, 0.0, 0.0])
+    >>> [round(float(v), 1) for v in dz[[1, 2, 5]]]  # xi11_hat, xi12_hat, sigma1_hat
+    [3.7, 646.4, 51961.5]
     """
     gains = validate_ehgo_gains(a11, a12, a13, a21, a22, a23, eps1, eps2, L_eta)
     p0 = p0 or nominal_of(model)

@@ -172,9 +172,12 @@ def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
         no angular acceleration (L (τdr − τdl)/(r I) = 0), and the filter's
         model has τd = 0; the 5 rad/s² covers ±20 % parameter errors on the
         commanded ω̇ (the circle's ω̇ demand is small).
-    xhat0, P0 :
-        Initial guess and spread (:func:`ekf_initial_state`), stored as
-        ``sys.initial_state``.
+    xhat0 : sequence
+        Initial pose guess ``(x, y, theta[, v, omega])``.
+    P0 : sequence of 5 or array (5, 5)
+        Initial spread: standard deviations of ``(x, y, θ, ϖr, ϖl)`` or the
+        covariance itself. With ``xhat0`` the filter's initial state
+        (:func:`ekf_initial_state`), stored as ``sys.initial_state``.
     name : str
         Block name.
 
@@ -204,6 +207,33 @@ def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
     quasi-static for it, so under the full disturbance (a = 50 m/s²) expect
     v̂ errors up to ≈ √2·50/224 ≈ 0.32 m/s. A larger σa buys less lag for
     more noise in v̂. The HGO has the same structure, with ωn ∝ 1/ε.
+
+    Raises
+    ------
+    ValueError
+        If ``Ts`` is not finite and > 0, ``meas_std`` not finite and > 0,
+        ``accel_std`` not two finite values >= 0, or the initial estimate
+        or spread is bad.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import ekf_estimator
+    >>> ekf = ekf_estimator(Ts=1e-3, xhat0=(1.0, 0.0, 0.0))
+    >>> ekf.dt, ekf.nstates  # 5 estimates and the 25 entries of P
+    (0.001, 30)
+    >>> ekf.state_labels[:5]
+    ['xhat_x', 'xhat_y', 'xhat_theta', 'xhat_omega_r', 'xhat_omega_l']
+    >>> ekf.output_labels
+    ['x_hat', 'y_hat', 'theta_hat', 'v_hat', 'omega_hat']
+    >>> print(ekf.output(0.0, ekf.initial_state, np.zeros(5)))
+    [1. 0. 0. 0. 0.]
+
+    One sample with the measured pose equal to the estimate and no torque
+    leaves the robot's estimate at rest where it was:
+
+    >>> print(ekf.dynamics(0.0, ekf.initial_state, [1.0, 0.0, 0.0, 0.0, 0.0])[:5])
+    [1. 0. 0. 0. 0.]
     """
     Ts = finite("EKF sample time Ts", Ts)
     if not Ts > 0:

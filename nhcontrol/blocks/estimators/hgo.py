@@ -198,6 +198,32 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
     and −300 ± 141j rad/s: a loop containing it is stiff for explicit
     solvers, and the estimates peak during the transient (≈ 1/ε times the
     initial error).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import hgo_estimator
+    >>> hgo = hgo_estimator(xhat0=(1.0, 0.0, 0.0))  # at rest at x = 1 m
+    >>> hgo.input_labels
+    ['x_meas', 'y_meas', 'theta_meas', 'tau_r', 'tau_l']
+    >>> hgo.output_labels
+    ['x_hat', 'y_hat', 'theta_hat', 'v_hat', 'omega_hat']
+    >>> hgo.params["hgo_h11"], hgo.params["hgo_eps1"]
+    (2.0, 0.01)
+    >>> print(hgo.initial_state)  # eta, xi11 (theta), xi12, xi21, xi22
+    [0. 0. 0. 1. 0.]
+    >>> print(hgo.output(0.0, hgo.initial_state, np.zeros(5)))
+    [1. 0. 0. 0. 0.]
+
+    The estimate agrees with the measured pose at rest, so it stays; a
+    heading error e = 0.01 rad is injected into channel 1 with the gains
+    h11/ε1 and h12/ε1² (2 rad/s and 300 rad/s² here):
+
+    >>> z = hgo.initial_state
+    >>> print(hgo.dynamics(0.0, z, [1.0, 0.0, 0.0, 0.0, 0.0]))
+    [0. 0. 0. 0. 0.]
+    >>> print(np.round(hgo.dynamics(0.0, z, [1.0, 0.0, 0.01, 0.0, 0.0])[1:3], 6))
+    [  2. 300.]
     """
     gains = validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta)
     p0 = p0 or nominal_of(model)

@@ -317,9 +317,25 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
     poles are the roots of s² + (ki1/√(2δ)) s + ki2/δ, those of the HGO
     with ε = √(2δ), h1 = ki1, h2 = 2 ki2; with the tracking defaults about
     −474 ± 809j (channel 2) and −119 ± 202j rad/s (channel 1), posture
-    −919 ± 1567j for channel 2, so a loop containing it is stiff. Unlike the HGO's, the injection is bounded
-    (|ki2 φ2| < ki2, |ki1 φ1| < ki1 |e|^{1/2}), so the estimates do not peak
-    from a large initial error.
+    −919 ± 1567j for channel 2, so a loop containing it is stiff. Unlike the
+    HGO's, the injection is bounded (|ki2 φ2| < ki2, |ki1 φ1| < ki1
+    |e|^{1/2}), so the estimates do not peak from a large initial error.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import sta_estimator
+    >>> sta = sta_estimator(xhat0=(1.0, 0.0, 0.0))  # at rest at x = 1 m
+    >>> sta.state_labels
+    ['eta_hat', 'xi11_hat', 'xi12_hat', 'xi21_hat', 'xi22_hat']
+    >>> sta.params["sta_k12"], sta.params["sta_delta"]
+    (5.5, 0.0001)
+
+    A heading error far beyond δ saturates the injection of ξ̂1,2 at k12:
+
+    >>> dz = sta.dynamics(0.0, sta.initial_state, [1.0, 0.0, 0.01, 0.0, 0.0])
+    >>> print(np.round(dz[2], 6))
+    5.5
     """
     gains = validate_sta_gains(k11, k12, k21, k22, delta, L_eta)
     p0 = p0 or nominal_of(model)
