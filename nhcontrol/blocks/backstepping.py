@@ -102,6 +102,20 @@ class BacksteppingGains:
     ------
     ValueError
         If a value is not a number or out of its range; the message names it.
+
+    See Also
+    --------
+    backstepping_controller : the controller block these gains parametrize.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import BacksteppingGains, BSMCGains
+    >>> BacksteppingGains()  # doctest: +NORMALIZE_WHITESPACE
+    BacksteppingGains(k1=3.5, k3=4.0, k4=20.0, c1=100.0, c2=1000.0, lam1=3.0625, lam2=4.0,
+                      delta=0.0, tau_max=inf)
+    >>> gains = BacksteppingGains.from_bsmc(BSMCGains(gamma1=20.0, mu1=0.5))
+    >>> gains.c1  # gamma1 / mu1
+    40.0
     """
 
     k1: float = 3.5
@@ -286,6 +300,32 @@ def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
         estimate and reference signals; outputs ``tau_r, tau_l`` and the
         diagnostics ``s1, z, s2, D, c1_margin`` (as named by the BSMC; s1, s2
         are the last-step errors here, not sliding variables).
+
+    Raises
+    ------
+    ValueError
+        If a gain or nominal parameter overridden through ``params=`` is out
+        of its range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import backstepping_controller, circle
+    >>> ctrl = backstepping_controller()
+    >>> ctrl.state_labels, ctrl.initial_state
+    (['chi_theta', 'chi_eta'], array([0., 0.]))
+    >>> ctrl.params["ibs_c1"], ctrl.params["ibs_lam1"]
+    (100.0, 3.0625)
+
+    The integrators grow with the heading error and the error in η (the
+    lateral coordinate x sin θ − y cos θ): 10 cm ahead on the circle at
+    t = 0, where θr = π/2, η is off by 0.1 m:
+
+    >>> ref = circle()(0.0)
+    >>> est = ref[:5].copy()
+    >>> est[0] += 0.1
+    >>> print(np.round(ctrl.dynamics(0.0, ctrl.initial_state, np.concatenate([est, ref])), 12))
+    [0.  0.1]
     """
     gains = _backstepping_gains(TRACKING_GAINS if gains is None else gains)
     nominal = nominal or nominal_of(model)

@@ -111,6 +111,26 @@ class BSMCGains:
     tau_max : float
         Per-wheel torque bound in N·m (``inf``: no saturation). A bounded
         control is Khalil's remedy for the peaking of a high-gain observer.
+
+    Raises
+    ------
+    ValueError
+        If a value is not a number or out of its range; the message names it.
+
+    See Also
+    --------
+    bsmc_controller : the controller block these gains parametrize.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import BSMCGains
+    >>> gains = BSMCGains(tau_max=40.0)
+    >>> gains.k1, gains.gamma2, gains.tau_max
+    (3.5, 100.0, 40.0)
+    >>> BSMCGains.posture().a1  # the paper's posture set
+    0.7
+    >>> gains.to_params("bsmc_")["bsmc_mu1"]
+    0.1
     """
 
     k1: float = 3.5
@@ -358,6 +378,36 @@ def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | Non
         Inputs ``x_hat, y_hat, theta_hat, v_hat, omega_hat`` and the reference
         signals; outputs ``tau_r, tau_l`` and the diagnostics ``s1, z, s2, D,
         c1_margin``; its compiled form is ``sys.kernels`` (:func:`bsmc_output`).
+
+    Raises
+    ------
+    ValueError
+        If a gain or nominal parameter overridden through ``params=`` is out
+        of its range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import BSMCGains, bsmc_controller, circle
+    >>> ctrl = bsmc_controller(BSMCGains(delta=0.01, tau_max=5.0))
+    >>> ctrl.nstates, ctrl.input_labels[:5]
+    (0, ['x_hat', 'y_hat', 'theta_hat', 'v_hat', 'omega_hat'])
+    >>> ctrl.output_labels
+    ['tau_r', 'tau_l', 's1', 'z', 's2', 'D', 'c1_margin']
+    >>> ctrl.params["bsmc_tau_max"], ctrl.params["ctrl_m"]
+    (5.0, 4.0)
+
+    On the circle's reference at t = 0 the torques are its small
+    feed-forward; 10 cm ahead of it the BSMC brakes both wheels, here at
+    the bound:
+
+    >>> ref = circle()(0.0)
+    >>> est = ref[:5].copy()  # x, y, theta, v, omega on the reference
+    >>> bool(np.all(np.abs(ctrl.output(0.0, [], np.concatenate([est, ref]))[:2]) < 1e-3))
+    True
+    >>> est[0] += 0.1
+    >>> print(ctrl.output(0.0, [], np.concatenate([est, ref]))[:2])
+    [-5. -5.]
     """
     gains = gains or TRACKING_GAINS
     nominal = nominal or nominal_of(model)
