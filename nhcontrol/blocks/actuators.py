@@ -261,6 +261,25 @@ def torque_lag(T: float = 0.01, name: str = "actuator") -> ct.NonlinearIOSystem:
     control.NonlinearIOSystem
         Inputs ``tau_r, tau_l, omega_r, omega_l`` (the speeds unused),
         outputs and states ``tau_act_r, tau_act_l``, params ``act_T``.
+
+    Raises
+    ------
+    ValueError
+        If ``T`` is not a finite number > 0.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import torque_lag
+    >>> act = torque_lag(T=0.02)
+    >>> act.input_labels
+    ['tau_r', 'tau_l', 'omega_r', 'omega_l']
+    >>> act.state_labels, act.params
+    (['tau_act_r', 'tau_act_l'], {'act_T': 0.02})
+
+    From rest, commands of 1 and −2 N·m raise the torques at (τcmd − τ)/T:
+
+    >>> print(act.dynamics(0.0, [0.0, 0.0], [1.0, -2.0, 0.0, 0.0]))
+    [  50. -100.]
     """
     validate = _positive_params("lag", ("act_T",))
     validate(np.array([float(T)]))
@@ -289,11 +308,30 @@ def rate_limiter(rate: float = 50.0, T: float = 1e-3,
     T : float
         Small-signal time constant [s], > 0.
     name : str
+        Block name.
 
     Returns
     -------
     control.NonlinearIOSystem
         As :func:`torque_lag`; params ``act_rate, act_T``.
+
+    Raises
+    ------
+    ValueError
+        If ``rate`` or ``T`` is not a finite number > 0.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import rate_limiter
+    >>> act = rate_limiter(rate=50.0, T=1e-3)
+    >>> act.output_labels, sorted(act.params)
+    (['tau_act_r', 'tau_act_l'], ['act_T', 'act_rate'])
+
+    A 10 N·m step slews at ρ; a 1 mN·m step (≪ ρ T) follows the lag
+    (τcmd − τ)/T:
+
+    >>> print(act.dynamics(0.0, [0.0, 0.0], [10.0, 1e-3, 0.0, 0.0]).round(3))
+    [50.  1.]
     """
     names = ("act_rate", "act_T")
     validate = _positive_params("rate_limit", names)
@@ -353,9 +391,12 @@ def dc_motor(motor: DCMotorParameters | None = None, drive: str = "inversion",
         Default :data:`XL430_W250` (the TurtleBot3 Burger's motor); any of
         its fields may be overridden by keyword (``La=5e-3``).
     drive : {"inversion", "current_loop"}
+        The voltage drive (see above).
     name : str
+        Block name.
     **constants : float
-        Overrides of ``motor``'s fields.
+        Overrides of ``motor``'s fields (``R, La, kt, ke, N, eta, V_max,
+        i_max, wc``).
 
     Returns
     -------
@@ -363,6 +404,36 @@ def dc_motor(motor: DCMotorParameters | None = None, drive: str = "inversion",
         Inputs ``tau_r, tau_l, omega_r, omega_l``; outputs ``tau_act_r,
         tau_act_l``; states the armature currents ``i_r, i_l`` (and the PI
         integrators ``q_r, q_l``); params ``act_R, act_La, …, act_wc``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown motor constant or drive, or a bad constant's value.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import dc_motor
+    >>> motor = dc_motor()
+    >>> motor.state_labels, motor.output_labels
+    (['i_r', 'i_l'], ['tau_act_r', 'tau_act_l'])
+    >>> dc_motor(drive="current_loop", La=5e-3).state_labels
+    ['i_r', 'i_l', 'q_r', 'q_l']
+
+    The XL430's wheel torque per armature ampere, η N kt:
+
+    >>> k = motor.params["act_eta"] * motor.params["act_N"] * motor.params["act_kt"]
+    >>> round(k, 4)
+    1.0769
+    >>> print(motor.output(0.0, [0.1, 0.2], np.zeros(4)).round(4))
+    [0.1077 0.2154]
+
+    A 1 N·m command at rest: the inversion drive applies R i_cmd, so the
+    current starts towards i_cmd = 1/k at the rate i_cmd R/La:
+
+    >>> di = motor.dynamics(0.0, [0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+    >>> bool(np.isclose(di[0], (1 / k) / (motor.params["act_La"] / motor.params["act_R"])))
+    True
     """
     motor = motor or XL430_W250
     unknown = sorted(set(constants) - set(MOTOR_NAMES))

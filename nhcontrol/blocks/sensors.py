@@ -221,6 +221,37 @@ def sensor(noise_std: float | Sequence[float] = 0.0, seed: int = 0, Ts: float = 
         Static (no states, continuous time until sampled). With noise its
         params are ``sensor_std_x, sensor_std_y, sensor_std_theta``, which
         scale the table (an override changes σ, not the draws).
+
+    Raises
+    ------
+    ValueError
+        If a standard deviation is not finite and >= 0, or ``Ts`` or
+        ``t_final`` is not a finite time > 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import sensor
+    >>> ideal = sensor()
+    >>> ideal.input_labels, ideal.output_labels, ideal.params
+    (['x', 'y', 'theta'], ['x_meas', 'y_meas', 'theta_meas'], {})
+    >>> print(ideal.output(0.0, [], [1.0, 2.0, 0.5]))
+    [1.  2.  0.5]
+
+    With noise the draw is constant over a cell of width Ts and the same
+    for the same seed:
+
+    >>> noisy = sensor(noise_std=0.01, seed=1, Ts=1e-3, t_final=1.0)
+    >>> noisy.params
+    {'sensor_std_x': 0.01, 'sensor_std_y': 0.01, 'sensor_std_theta': 0.01}
+    >>> y0 = noisy.output(0.0, [], [1.0, 2.0, 0.5])
+    >>> bool(np.array_equal(y0, noisy.output(4e-4, [], [1.0, 2.0, 0.5])))
+    True
+    >>> again = sensor(noise_std=0.01, seed=1, Ts=1e-3, t_final=1.0)
+    >>> bool(np.array_equal(y0, again.output(0.0, [], [1.0, 2.0, 0.5])))
+    True
+    >>> bool(np.array_equal(y0, noisy.output(1.5e-3, [], [1.0, 2.0, 0.5])))
+    False
     """
     std = _check_stds(noise_std, "sensor")
     Ts = _check_time("sensor Ts", Ts)
