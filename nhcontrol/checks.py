@@ -21,7 +21,8 @@ import numpy as np
 from .exceptions import ParameterError
 
 __all__ = ["number", "whole", "pose", "solver_options", "method", "output_times", "seed",
-           "overrides", "memory_budget", "check_memory", "MAX_STEPS", "MIN_SAMPLE_BYTES", "MAX_HEADING",
+           "overrides", "memory_budget", "check_memory", "MAX_STEPS", "MIN_SAMPLE_BYTES",
+           "MAX_HEADING",
            "MEMORY_BUDGET_GIB", "RTOL_MIN", "SOLVE_IVP_METHODS"]
 
 #: Largest number of steps that ``max_step`` may force on a run: beyond it a run

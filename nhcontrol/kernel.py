@@ -678,7 +678,8 @@ _FIRST_COMPILE_HOOKS = []
 
 
 def on_first_compile(hook) -> None:
-    """Call ``hook()`` when this process starts its first compilation (see :func:`announce_compile`).
+    """Call ``hook()`` when this process starts its first compilation
+    (see :func:`announce_compile`).
 
     :mod:`nhcontrol.fast.ahead` starts compiling the integrator there. A hook
     that raises is ignored: what it speeds up happens anyway.

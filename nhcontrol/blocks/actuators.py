@@ -206,7 +206,8 @@ class DCMotorParameters:
 
     @property
     def stall_torque(self) -> float:
-        """Wheel torque at standstill and full voltage, η N kt V/R, within the current limit [N m]."""
+        """Wheel torque at standstill and full voltage, η N kt V/R, within the current limit
+        [N m]."""
         return self.eta * self.N * self.kt * min(self.V_max / self.R, self.i_max)
 
     @property

@@ -77,7 +77,8 @@ from .bsmc import (
 from .compiled import BlockKernels, compiled_block
 
 __all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
-           "backstepping_terms", "backstepping_rhs", "backstepping_output", "BS_TERM_NAMES", "BS_STATES", "BS_PREFIX"]
+           "backstepping_terms", "backstepping_rhs", "backstepping_output", "BS_TERM_NAMES",
+           "BS_STATES", "BS_PREFIX"]
 
 #: Intermediate quantities returned by :func:`backstepping_terms`, in order.
 BS_TERM_NAMES = ("s1", "z", "s2", "D", "phi1", "dphi1", "phi2", "dphi2", "phi3", "dphi3",
@@ -265,7 +266,8 @@ def backstepping_law(chi, est, ref, g, p0):
 
 @kernel
 def backstepping_rhs(t, x, u, p):
-    """Block kernel: the integrator rates; u = [estimate (5), reference (11)], p = [gains (9), nominal (5)]."""
+    """Block kernel: the integrator rates; u = [estimate (5), reference (11)],
+    p = [gains (9), nominal (5)]."""
     _, dchi = backstepping_terms(x, u[:5], u[5:], p[:9])
     return dchi
 

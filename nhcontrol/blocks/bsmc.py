@@ -148,8 +148,9 @@ class BSMCGains:
     def __post_init__(self):
         coerce_gains(self, "BSMC")
         for name in ("k1", "k3", "k4", "gamma1", "gamma2", "mu1", "mu2", "tau_max"):
-            if not getattr(self, name) > 0 or (name != "tau_max" and math.isinf(getattr(self, name))):
-                raise ValueError(f"BSMC gain {name} must be finite and > 0, got {getattr(self, name)!r}")
+            value = getattr(self, name)
+            if not value > 0 or (name != "tau_max" and math.isinf(value)):
+                raise ValueError(f"BSMC gain {name} must be finite and > 0, got {value!r}")
         for name in ("a1", "a2"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"BSMC gain {name} must satisfy 0 <= {name} < 1, "

@@ -7,7 +7,8 @@ the plant of Eq. 10, and the BSMC, state pass-through and HGO on the
 WMR's closed forms. ``simulate(system=name)``, ``montecarlo`` and
 ``nhcontrol simulate --system name`` then run it, on the fast path: the
 blocks carry numba kernels generated from the sympy expressions (compiled in
-memory once per process, so a Monte Carlo runs them on threads). Two are registered: ``wmr_derived`` (the
+memory once per process, so a Monte Carlo runs them on threads). Two are
+registered: ``wmr_derived`` (the
 paper's WMR from its matrices, a check of the closed forms) and
 ``inertial_ddr`` (a differential drive with wheel and rotor spin inertia,
 :func:`~nhcontrol.systems.examples.inertial_ddr_description`).

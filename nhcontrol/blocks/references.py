@@ -74,7 +74,8 @@ def reference_values(dx, dy):
     v = math.sqrt(sq)
     w = num / sq
     dw = num1 / sq - num * sq1 / sq ** 2
-    ddw = num2 / sq - 2.0 * num1 * sq1 / sq ** 2 - num * sq2 / sq ** 2 + 2.0 * num * sq1 ** 2 / sq ** 3
+    ddw = (num2 / sq - 2.0 * num1 * sq1 / sq ** 2 - num * sq2 / sq ** 2
+           + 2.0 * num * sq1 ** 2 / sq ** 3)
     dv = 0.5 * sq1 / v
     eta, xi21 = pose_coordinates(x, y, th)
     # the last: d/dt(vr − ωr ηr), with η̇r = ωr ξ2,1r
@@ -342,7 +343,8 @@ def get_path(reference: str | Path) -> Path:
                          f"{', '.join(PRESETS)} or pass a Path") from None
 
 
-def reference_generator(reference: str | Path = "circle", name: str = "reference") -> ct.NonlinearIOSystem:
+def reference_generator(reference: str | Path = "circle",
+                        name: str = "reference") -> ct.NonlinearIOSystem:
     """A source block whose outputs are the signals of :data:`REF_SIGNALS`.
 
     Parameters

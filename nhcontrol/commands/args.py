@@ -15,7 +15,8 @@ from ..registry import ACTUATORS, CONTROLLERS, ESTIMATORS, REFERENCES, SYSTEMS
 from ..robots import ROBOTS
 from ..spec import LOOP_DEFAULTS
 
-__all__ = ["pose_deg", "finite_float", "positive_float", "positive_int", "torque_bound", "name_value",
+__all__ = ["pose_deg", "finite_float", "positive_float", "positive_int", "torque_bound",
+           "name_value",
            "name_setting", "loop_settings", "gains_file", "MAX_GAINS_BYTES", "discretizations",
            "float_list", "out_dir", "add_loop_options", "add_out_option", "given_options",
            "SIGNED_OPTIONS"]

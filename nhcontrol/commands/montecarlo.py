@@ -80,7 +80,8 @@ def _client(address):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ValueError("--scheduler needs dask.distributed: pip install 'nhcontrol[dist]'") from None
+        raise ValueError("--scheduler needs dask.distributed: "
+                         "pip install 'nhcontrol[dist]'") from None
     try:
         return Client(address, timeout=SCHEDULER_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as exc:

@@ -126,7 +126,8 @@ def pack_parameters(module, values) -> np.ndarray:
     """The flat vector ``prm`` of a compiled loop from its blocks' kernel vectors.
 
     The fixed-size vectors in block order, the workspace of the blocks'
-    inputs, the fault record (``FAULT``), then for the blocks with a table (``TABLE_BLOCKS``) a header of
+    inputs, the fault record (``FAULT``), then for the blocks with a table
+    (``TABLE_BLOCKS``) a header of
     (start, end) pairs and their vectors: a run's noise table does not change
     the generated code, so one compile serves every horizon.
     """
@@ -314,7 +315,8 @@ def _state_lines(blocks, role: str, target: str, site: dict, time: str = "t") ->
     lines = []
     for i, b in enumerate(blocks):
         if b.nstates and getattr(b.kernels, role) is not None:
-            lines += [f"site = {site[f'K{i}_{role}']}", f"d = K{i}_{role}({time}, X{i}, U{i}, P{i})"]
+            lines += [f"site = {site[f'K{i}_{role}']}",
+                      f"d = K{i}_{role}({time}, X{i}, U{i}, P{i})"]
             lines += [f"{target}[{b.x0 + k}] = d[{k}]" for k in range(b.nstates)]
     return lines
 

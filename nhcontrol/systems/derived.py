@@ -414,7 +414,8 @@ class DerivedModel:
         return {wmr_nf_coefficients: self._compiled["coefficients"]}
 
     def parameters(self):
-        """The system's nominal parameters (a :class:`~nhcontrol.blocks.derived.DerivedParameters`)."""
+        """The system's nominal parameters (a
+        :class:`~nhcontrol.systems.model.DerivedParameters`)."""
         return DerivedParameters(tuple(map(str, self.system.params)), tuple(self.system.nominal))
 
     # --- coordinates -----------------------------------------------------

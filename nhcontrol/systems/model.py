@@ -36,7 +36,8 @@ from ..exceptions import ParameterError
 #: angular speed of the pose, which the metrics and state feedback read.
 BODY_SPEEDS = ("v", "omega")
 
-__all__ = ["BODY_SPEEDS", "rebind", "bind_kernels", "parameter_check", "nominal_of", "DerivedParameters"]
+__all__ = ["BODY_SPEEDS", "rebind", "bind_kernels", "parameter_check", "nominal_of",
+           "DerivedParameters"]
 
 _REBOUND: dict = {}
 
@@ -200,7 +201,8 @@ class DerivedParameters:
         if unknown:
             raise ParameterError(f"the system has no parameter(s) {unknown}; its parameters: "
                                  f"{', '.join(self.names)}")
-        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v)) for n, v in
+        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v))
+                                                   for n, v in
                                                    zip(self.names, self.values)))
 
     def sample(self, rng: np.random.Generator, uncertainty: float) -> DerivedParameters:

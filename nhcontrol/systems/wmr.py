@@ -347,7 +347,8 @@ def _float_arrays(*arrays):
 
 
 class WMRModel:
-    """The WMR's normal form through the interface of :class:`~nhcontrol.systems.derived.DerivedModel`.
+    """The WMR's normal form through the interface of
+    :class:`~nhcontrol.systems.derived.DerivedModel`.
 
     What the linear analysis reads of a system (``SystemEntry.model``): the
     closed forms above, on ``z = [η, ξ1,1, ξ1,2, ξ2,1, ξ2,2]`` and the plant

@@ -87,7 +87,8 @@ def finite(name: str, value) -> float:
 #: Hurwitz test of a monic polynomial by its lower coefficients (Routh), and what it needs.
 _HURWITZ = {
     2: (lambda a: a[0] > 0 and a[1] > 0, "{0} > 0 and {1} > 0"),
-    3: (lambda a: a[0] > 0 and a[2] > 0 and a[0] * a[1] > a[2], "{0} > 0, {2} > 0 and {0} {1} > {2}"),
+    3: (lambda a: a[0] > 0 and a[2] > 0 and a[0] * a[1] > a[2],
+        "{0} > 0, {2} > 0 and {0} {1} > {2}"),
 }
 
 

@@ -127,7 +127,8 @@ def validate_hgo_gains(h11, h12, h21, h22, eps1, eps2, L_eta) -> np.ndarray:
         second-order polynomial is Hurwitz iff hi,1 > 0 and hi,2 > 0); if
         εi ≤ 0 or Lη ≤ 0.
     """
-    return validate_observer_gains("HGO", HGO_GAIN_NAMES, (h11, h12, h21, h22, eps1, eps2, L_eta), 2)
+    return validate_observer_gains("HGO", HGO_GAIN_NAMES,
+                                   (h11, h12, h21, h22, eps1, eps2, L_eta), 2)
 
 
 
