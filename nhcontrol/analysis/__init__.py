@@ -18,15 +18,9 @@
   :func:`write_analysis` (``nhcontrol analyze``; keys in ``docs/analysis.md``).
 """
 
+from .loops import (AnalysisConfig, analysis_estimators, analysis_loop, close_loop, linearize,
+                    operating_point)
 from .digital import delay_margin, delay_margins, max_sample_time, sample_time_margins
-from .loops import (
-                    AnalysisConfig,
-                    analysis_estimators,
-                    analysis_loop,
-                    close_loop,
-                    linearize,
-                    operating_point,
-)
 from .margins import mimo_disk_margin, siso_margins, stable_gain_interval
 from .observer import analytic_hgo_poles, eps_sweep, hgo_pole_check, velocity_error_bound
 from .posture import heading_analysis

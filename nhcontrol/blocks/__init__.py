@@ -9,14 +9,8 @@ from .bsmc import BSMCGains, bsmc_controller
 from .compiled import BlockKernels, compiled_block
 from .derived import DerivedParameters, derived_plant, derived_system
 from .disturbance import disturbance_source
-from .estimators import (
-    ehgo_estimator,
-    ekf_estimator,
-    hgo_estimator,
-    observer_estimator,
-    sta_estimator,
-    state_estimator,
-)
+from .estimators import (ehgo_estimator, ekf_estimator, hgo_estimator, observer_estimator,
+                         sta_estimator, state_estimator)
 from .plant import wmr_plant
 from .references import Path, circle, lemniscate, path_from_callable, posture, reference_generator
 from .sensors import sensor

@@ -20,19 +20,19 @@ only add the observer terms, so the compiled fast path calls them too.
 """
 
 # in the order the registry lists them
-from ...kernel import wrap_angle
 from .common import *  # noqa: F401,F403
 from .common import __all__ as _common
+from .state import *  # noqa: F401,F403
+from .state import __all__ as _state
+from .hgo import *  # noqa: F401,F403
+from .hgo import __all__ as _hgo
 from .ehgo import *  # noqa: F401,F403
 from .ehgo import __all__ as _ehgo
 from .ekf import *  # noqa: F401,F403
 from .ekf import __all__ as _ekf
-from .hgo import *  # noqa: F401,F403
-from .hgo import __all__ as _hgo
-from .odometry import *  # noqa: F401,F403
 from .sta import *  # noqa: F401,F403
 from .sta import __all__ as _sta
-from .state import *  # noqa: F401,F403
-from .state import __all__ as _state
+from .odometry import *  # noqa: F401,F403
+from ...kernel import wrap_angle
 
 __all__ = [*_common, *_state, *_hgo, *_ehgo, *_ekf, *_sta, "wrap_angle"]
