@@ -91,6 +91,28 @@ class Robot:
         Horizons [s].
     sources : dict
         Where each number comes from (short form; ``docs/robots.md`` in full).
+
+    See Also
+    --------
+    robot : a preset by name.
+
+    Notes
+    -----
+    The controller's gains are the paper's, slowed by ``lam_tracking`` or
+    ``lam_posture`` (:meth:`gains`); the HGO's ε is slowed with them
+    (:meth:`eps`). :meth:`settings` gives the arguments of
+    :func:`nhcontrol.resolve` (and :func:`nhcontrol.simulate`) of a run.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> burger = nhcontrol.robot("turtlebot3_burger")
+    >>> burger.params.r, burger.tau_max
+    (0.033, 1.4)
+    >>> burger.eps("tracking")
+    0.04
+    >>> sorted(burger.settings("circle"))[:4]
+    ['actuator', 'actuator_params', 'disturbance', 'estimator']
     """
 
     name: str
@@ -209,7 +231,41 @@ ROBOTS = {"turtlebot3_burger": _turtlebot3_burger}
 
 
 def robot(name: str) -> Robot:
-    """The preset ``name`` (:data:`ROBOTS`: ``"turtlebot3_burger"``)."""
+    """The robot preset ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`ROBOTS`: ``"turtlebot3_burger"``.
+
+    Returns
+    -------
+    Robot
+        Its parameters, motors, gains and scenarios, built when asked for.
+
+    Raises
+    ------
+    RegistryError
+        An unknown name; the message lists the presets.
+
+    See Also
+    --------
+    Robot.settings : the settings of a run of the preset.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> burger = nhcontrol.robot("turtlebot3_burger")
+    >>> burger.name, burger.max_speed
+    ('turtlebot3_burger', 0.22)
+
+    A run of the preset takes its name (``nhcontrol.simulate(robot=...)``);
+    its settings:
+
+    >>> spec = nhcontrol.resolve(robot="turtlebot3_burger", t_final=0.5)
+    >>> spec.actuator.name, spec.t_final
+    ('dc_motor', 0.5)
+    """
     try:
         return ROBOTS[name]()
     except (KeyError, TypeError):
