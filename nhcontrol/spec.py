@@ -87,6 +87,27 @@ class LoopSpec:
         The estimator's discrete-time form (``"zoh"``, ``"implicit"``,
         ``"rk4"``, ``"euler"``: :mod:`nhcontrol.blocks.estimators.discrete`);
         None: its continuous block stepped by RK4 (:func:`nhcontrol.sampled.sampled`).
+
+    See Also
+    --------
+    resolve : the one way to make one from settings.
+
+    Notes
+    -----
+    Frozen: :meth:`replace` returns a changed copy. Make it with
+    :func:`resolve`, which checks every setting; :func:`nhcontrol.build`
+    and :func:`nhcontrol.simulate` take one in place of settings.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> spec = nhcontrol.resolve("circle", estimator="hgo", t_final=0.5)
+    >>> spec.reference.name, spec.estimator.name, spec.kind
+    ('circle', 'hgo', 'tracking')
+    >>> spec.gains.tau_max
+    40.0
+    >>> spec.replace(seed=3).seed
+    3
     """
 
     system: Any
@@ -354,6 +375,39 @@ def resolve(reference=None, **settings) -> LoopSpec:
         For an unknown name (listing the registered ones), a value out of
         range (naming it), an unknown setting, or an option that does not
         apply to the run.
+
+    See Also
+    --------
+    LoopSpec : what it returns.
+    nhcontrol.simulate : runs the loop of these settings.
+
+    Notes
+    -----
+    Every setting is one of the ``**settings`` keywords above; an unknown
+    keyword is an error naming the known ones (:data:`LOOP_DEFAULTS`'
+    keys).
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> spec = nhcontrol.resolve()
+    >>> spec.reference.name, spec.controller.name, spec.estimator.name
+    ('circle', 'bsmc', 'state')
+    >>> spec.uncertainty, spec.disturbance, spec.t_final
+    (0.2, 5.0, 30.0)
+
+    Output feedback bounds the torque; a gain is given by name:
+
+    >>> spec = nhcontrol.resolve("posture", estimator="hgo", gains={"k1": 2.0})
+    >>> spec.kind, spec.gains.k1, spec.gains.tau_max
+    ('posture', 2.0, 40.0)
+
+    A wrong name is one line that lists the registered ones:
+
+    >>> nhcontrol.resolve(estimator="nope")
+    Traceback (most recent call last):
+    ...
+    nhcontrol.exceptions.RegistryError: unknown estimator 'nope'; registered: state, hgo, ...
     """
     given = given_settings(reference=reference, **settings)
     robot = given.pop("robot", None)
@@ -608,6 +662,20 @@ def initial_state(loop, **given) -> np.ndarray:
     -------
     ndarray
         In the order of ``loop.state_labels``.
+
+    Raises
+    ------
+    ValueError
+        A given state of the wrong size, or a name that is not a block of
+        ``loop``.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> loop = nhcontrol.build("circle").loop
+    >>> x0 = nhcontrol.initial_state(loop, plant=[0.3, 0.7, 0.0, 0.0, 0.0])
+    >>> x0.shape == (loop.nstates,), x0[:3].tolist()
+    (True, [0.3, 0.7, 0.0])
     """
     parts = []
     for block in loop.syslist:
