@@ -39,7 +39,31 @@ __all__ = ["check_memory", "simulate", "build", "run_loop", "LoopSetup", "CONTRO
 
 @dataclass
 class LoopSetup:
-    """What :func:`build` made: the loop, its initial state and the specification it came from."""
+    """What :func:`build` made: the loop, its initial state and the specification it came from.
+
+    Parameters
+    ----------
+    loop : control.InterconnectedSystem
+        The closed loop of the specification's blocks.
+    x0 : ndarray
+        Its initial state, in the order of ``loop.state_labels``.
+    spec : LoopSpec
+        The resolved settings the loop was built from.
+
+    See Also
+    --------
+    build : makes one.
+    run_loop : runs one.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> setup = nhcontrol.build("circle", t_final=0.5)
+    >>> [block.name for block in setup.loop.syslist][:3]
+    ['plant', 'disturbance', 'reference']
+    >>> setup.x0.shape == (setup.loop.nstates,), setup.spec.t_final
+    (True, 0.5)
+    """
 
     loop: ct.InterconnectedSystem
     x0: np.ndarray
@@ -121,9 +145,40 @@ def build(reference: LoopSpec | str = "circle", **kwargs) -> LoopSetup:
         ``kwargs`` are the arguments of :func:`nhcontrol.spec.resolve`
         (those of :func:`simulate`).
 
+    **kwargs
+        The settings of :func:`nhcontrol.spec.resolve` (``estimator``,
+        ``t_final``, …), when ``reference`` is not a LoopSpec.
+
     Returns
     -------
     LoopSetup
+        The loop, its initial state and the specification.
+
+    Raises
+    ------
+    ValueError
+        A bad setting (as for :func:`nhcontrol.spec.resolve`), or settings
+        given with a resolved LoopSpec.
+
+    See Also
+    --------
+    run_loop : integrates the loop built.
+    simulate : build and run in one call.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> setup = nhcontrol.build("circle", estimator="hgo", t_final=0.5)
+    >>> [block.name for block in setup.loop.syslist]
+    ['plant', 'disturbance', 'reference', 'sensor', 'estimator', 'controller']
+    >>> setup.loop.state_labels[:3]
+    ['plant_x', 'plant_y', 'plant_theta']
+
+    A resolved specification builds the same loop:
+
+    >>> spec = nhcontrol.resolve("circle", estimator="hgo", t_final=0.5)
+    >>> nhcontrol.build(spec).loop.nstates == setup.loop.nstates
+    True
     """
     spec = reference
     if not isinstance(spec, LoopSpec):
@@ -211,6 +266,46 @@ def simulate(reference=None, *, dt=None, method=None, rtol=None, atol=None, max_
         If the run diverges, produces NaN or the solver fails; its
         ``outcome`` (:class:`~nhcontrol.outcomes.Outcome`), ``t`` and
         ``state`` say why, when and where.
+
+    See Also
+    --------
+    nhcontrol.spec.resolve : the settings, checked.
+    build, run_loop : the two steps of a run, separately.
+    nhcontrol.montecarlo : many runs of uncertain plants.
+
+    Notes
+    -----
+    The compiled path and python-control's integrate the same loop at the
+    same tolerances; ``resp.params["method"]`` says which one ran
+    (``"fast"`` for the compiled one). The first compiled run of a loop
+    compiles its kernels (tens of seconds, once: they are cached).
+
+    Examples
+    --------
+    The paper's circle under state feedback, for half a second:
+
+    >>> import nhcontrol
+    >>> resp = nhcontrol.simulate("circle", t_final=0.5)
+    >>> resp.params["method"], resp.params["estimator"]
+    ('fast', 'state')
+    >>> float(resp.time[-1]), resp.output_labels[:3]
+    (0.5, ['x', 'y', 'theta'])
+    >>> print(f"x(0.5) = {resp.outputs[0, -1]:.2f} m")
+    x(0.5) = 0.9... m
+
+    Output feedback through the high-gain observer bounds the torque:
+
+    >>> resp = nhcontrol.simulate(estimator="hgo", t_final=0.5, dt=0.05)
+    >>> resp.params["tau_max"], len(resp.time)
+    (40.0, 11)
+
+    A run that leaves the box raises, with the outcome and the time:
+
+    >>> try:
+    ...     nhcontrol.simulate(t_final=0.5, bound=0.9)
+    ... except nhcontrol.SimulationError as exc:
+    ...     print(exc.outcome.label, round(exc.t, 2))
+    position left the box 0.1
     """
     spec = loop_spec(reference, settings)
     timepts = output_times(spec.t_final, RUN_DEFAULTS["dt"] if dt is None else dt)
@@ -296,10 +391,52 @@ def run_loop(setup: LoopSetup, timepts, method=None, rtol=None, atol=None, max_s
     longer than a second shows a progress bar on a terminal. The defaults:
     :data:`nhcontrol.run.RUN_DEFAULTS`.
 
+    Parameters
+    ----------
+    setup : LoopSetup
+        What :func:`build` made.
+    timepts : array_like
+        Output times [s], increasing from 0.
+    method : str, optional
+        ``"auto"`` (default), ``"fast"`` or a ``solve_ivp`` method (above).
+    rtol, atol, max_step : float, optional
+        Integrator tolerances and largest step [s] (defaults 1e-6, 1e-8, 0.01).
+    bound : float, optional
+        The run stops when the position leaves the box |x|, |y| < ``bound``
+        m (default 1000).
+    params : dict, optional
+        Overrides of the blocks' params (``plant_m``, ``bsmc_k1``, …).
+    max_wall : float, optional
+        Wall-time budget [s] (default none).
+
+    Returns
+    -------
+    nhcontrol.response.ClosedLoopResponse
+        As for :func:`simulate`: the loop's outputs plus ``v, omega``, and
+        ``resp.params`` (settings, ``method`` and the solver's counts).
+
     Raises
     ------
     SimulationError
         The run's error (:mod:`nhcontrol.outcomes`).
+    ValueError
+        A bad option or override, named.
+
+    See Also
+    --------
+    build : makes ``setup``.
+    simulate : build and run in one call.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import nhcontrol
+    >>> setup = nhcontrol.build("circle", estimator="hgo", t_final=0.5)
+    >>> resp = nhcontrol.run_loop(setup, np.linspace(0, 0.5, 51))
+    >>> resp.params["method"], resp.params["estimator"], resp.time.shape
+    ('fast', 'hgo', (51,))
+    >>> "v" in resp.output_labels and "omega" in resp.output_labels
+    True
     """
     ran = run(setup, timepts, method=method, rtol=rtol, atol=atol, max_step=max_step,
               bound=bound, params=params, max_wall=max_wall).check()
