@@ -83,10 +83,43 @@ def register_controller(name: str, build: Callable, gains: Callable[[str], Any],
     replace : bool
         Replace an entry of the same name instead of refusing.
 
+    Returns
+    -------
+    ControllerEntry
+        The entry registered in :data:`nhcontrol.CONTROLLERS`.
+
     Raises
     ------
     RegistryError, KernelError
         A name taken, or a block that cannot be built or whose kernels do not fit.
+
+    See Also
+    --------
+    register_estimator, register_reference, register_system
+
+    Notes
+    -----
+    The block is built once on the circle when registered; a failure there
+    undoes the registration. ``CONTROLLERS.unregister(name)`` removes it.
+
+    Examples
+    --------
+    The BSMC under a second name:
+
+    >>> import nhcontrol
+    >>> bsmc = nhcontrol.CONTROLLERS["bsmc"]
+    >>> entry = nhcontrol.register_controller(
+    ...     "my_bsmc", bsmc.build, bsmc.gains, coerce=bsmc.coerce, check=bsmc.check,
+    ...     help="the BSMC, again")
+    >>> nhcontrol.resolve(controller="my_bsmc").controller.help
+    'the BSMC, again'
+    >>> nhcontrol.register_controller("bsmc", bsmc.build, bsmc.gains)
+    Traceback (most recent call last):
+    ...
+    nhcontrol.exceptions.RegistryError: controller 'bsmc' is already registered; ...
+    >>> nhcontrol.CONTROLLERS.unregister("my_bsmc")
+    >>> "my_bsmc" in nhcontrol.CONTROLLERS
+    False
     """
     entry = ControllerEntry(name, build, gains, coerce or (lambda g: g), check, help)
 
@@ -132,10 +165,41 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
         What it needs of the system (:data:`~nhcontrol.registry.ESTIMATOR_NEEDS`).
     replace : bool
 
+    Returns
+    -------
+    EstimatorEntry
+        The entry registered in :data:`nhcontrol.ESTIMATORS`, with the
+        generic discrete-time forms added if its block has kernels.
+
     Raises
     ------
     RegistryError, KernelError
         Bad fields, a block that cannot be built, or a form that cannot.
+
+    See Also
+    --------
+    register_controller, register_reference, register_system
+
+    Notes
+    -----
+    The block is built once on the circle when registered; a failure there
+    undoes the registration. ``ESTIMATORS.unregister(name)`` removes it.
+
+    Examples
+    --------
+    The high-gain observer under a second name; its compiled kernels give
+    it the generic discrete-time forms:
+
+    >>> import nhcontrol
+    >>> hgo = nhcontrol.ESTIMATORS["hgo"]
+    >>> entry = nhcontrol.register_estimator(
+    ...     "my_hgo", hgo.build, gains=hgo.gains, validate=hgo.validate, uses_eps=True,
+    ...     help="the HGO, again")
+    >>> list(entry.forms), entry.uses_eps
+    (['rk4', 'euler'], True)
+    >>> nhcontrol.resolve(estimator="my_hgo").estimator.name
+    'my_hgo'
+    >>> nhcontrol.ESTIMATORS.unregister("my_hgo")
     """
     own = _estimator_fields(name, forms, linear, tradeoff, needs)
     entry = EstimatorEntry(name, build, gains, validate, measures, discrete, uses_eps,
@@ -215,7 +279,33 @@ def register_reference(name: str, path, *, scenario: Any = None, help: str = "",
         Initial conditions, horizon and the torque bound of its runs; default
         the circle's (tracking gains and start).
     help : str
+        One line for ``--help``.
     replace : bool
+        Replace an entry of the same name instead of refusing.
+
+    Returns
+    -------
+    ReferenceEntry
+        The entry registered in :data:`nhcontrol.REFERENCES`.
+
+    Raises
+    ------
+    RegistryError
+        A name taken, or a path whose block cannot be built.
+
+    See Also
+    --------
+    register_controller, register_estimator, register_system
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> entry = nhcontrol.register_reference("big_circle", nhcontrol.circle(radius=2.0),
+    ...                                      help="a circle of 2 m")
+    >>> spec = nhcontrol.resolve("big_circle")
+    >>> spec.reference.name, spec.kind
+    ('big_circle', 'tracking')
+    >>> nhcontrol.REFERENCES.unregister("big_circle")
     """
     make = (lambda: path) if hasattr(path, "pp") else path  # a Path, or a factory of one
     scenario = REFERENCES["circle"].scenario if scenario is None else scenario
@@ -227,7 +317,42 @@ def register_reference(name: str, path, *, scenario: Any = None, help: str = "",
 
 
 def register_system(entry: SystemEntry, replace: bool = False) -> SystemEntry:
-    """Register a system of the class (see :class:`~nhcontrol.registry.SystemEntry`)."""
+    """Register a system of the class.
+
+    Parameters
+    ----------
+    entry : SystemEntry
+        The system: its plant, nominal parameters, initial state and model
+        (:class:`~nhcontrol.registry.SystemEntry`).
+    replace : bool
+        Replace an entry of the same name instead of refusing.
+
+    Returns
+    -------
+    SystemEntry
+        ``entry``, registered in :data:`nhcontrol.SYSTEMS`.
+
+    Raises
+    ------
+    RegistryError, KernelError
+        A name taken, or a loop on the circle that cannot be built.
+
+    See Also
+    --------
+    register_controller, register_estimator, register_reference
+
+    Examples
+    --------
+    The WMR under a second name:
+
+    >>> from dataclasses import replace
+    >>> import nhcontrol
+    >>> wmr = nhcontrol.SYSTEMS["wmr"]
+    >>> entry = nhcontrol.register_system(replace(wmr, name="my_wmr", help="the WMR, again"))
+    >>> nhcontrol.resolve(system="my_wmr").system.help
+    'the WMR, again'
+    >>> nhcontrol.SYSTEMS.unregister("my_wmr")
+    """
     def probe():
         blocks_of(resolve("circle", system=entry.name))
     return _checked(SYSTEMS, entry, replace, probe)
