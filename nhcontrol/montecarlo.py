@@ -209,6 +209,24 @@ class MonteCarloResult:
         (:data:`TRACE_SIGNALS`; NaN where a draw failed).
     reference : array (2, len(trace_time))
         The reference path on the coarse grid.
+
+    See Also
+    --------
+    montecarlo : makes one.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> mc = nhcontrol.montecarlo(2, t_final=0.5, workers=1, progress=False)
+    >>> list(mc.table)[:6]
+    ['draw', 'r', 'm', 'L', 'd', 'I']
+    >>> mc.traces.shape == (2, 4, len(mc.trace_time))
+    True
+    >>> mc.reference.shape == (2, len(mc.trace_time))
+    True
+
+    ``mc.write(folder)`` writes ``draws.csv``, ``summary.json`` and the
+    figures there.
     """
 
     table: dict
@@ -355,6 +373,36 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
         that cannot take the files.
     KernelError
         If a block of the loop has no compiled kernel (the error names it).
+
+    See Also
+    --------
+    MonteCarloResult : what it returns.
+    nhcontrol.simulate : one run.
+
+    Notes
+    -----
+    Each draw is one compiled run, so a draw costs about what a
+    :func:`nhcontrol.simulate` run on the compiled path does. A draw that
+    fails is a row with its :class:`~nhcontrol.outcomes.Outcome` and NaN
+    metrics, not an error: the study always finishes.
+
+    Examples
+    --------
+    Four draws of ±20 % parameters under the high-gain observer, for half a
+    second each:
+
+    >>> import nhcontrol
+    >>> mc = nhcontrol.montecarlo(4, uncertainty=0.2, t_final=0.5, workers=1,
+    ...                           progress=False)
+    >>> mc.summary["n_draws"], mc.summary["n_diverged"], mc.summary["outcomes"]["ok"]
+    (4, 0, 4)
+    >>> mc.summary["settings"]["estimator"], mc.summary["settings"]["method"]
+    ('hgo', 'fast')
+
+    The true masses lie within ±20 % of the nominal 4 kg:
+
+    >>> bool(((mc.table["m"] >= 3.2) & (mc.table["m"] <= 4.8)).all())
+    True
     """
     dt = RUN_DEFAULTS["dt"] if dt is None else dt
     _validate(n, uncertainty, seed, chunk_size, executor, workers, dt, trace_dt)
