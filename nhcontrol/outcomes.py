@@ -23,7 +23,28 @@ __all__ = ["Outcome", "MESSAGES", "LABELS", "outcome", "error", "describe_state"
 
 
 class Outcome(enum.IntEnum):
-    """Why a run ended. The values 0–6 are the compiled integrator's status codes."""
+    """Why a run ended. The values 0–6 are the compiled integrator's status codes.
+
+    Attributes
+    ----------
+    label : str
+        A few words (:data:`LABELS`), as in a Monte Carlo summary's
+        ``outcomes`` and ``draws.csv``.
+    failed : bool
+        Every member but ``OK``.
+
+    See Also
+    --------
+    nhcontrol.SimulationError : carries the outcome of a failed run.
+
+    Examples
+    --------
+    >>> from nhcontrol import Outcome
+    >>> Outcome(2), Outcome(2).label
+    (<Outcome.LEFT_BOX: 2>, 'position left the box')
+    >>> Outcome.OK.failed, Outcome.NAN.failed
+    (False, True)
+    """
 
     OK = 0
     STEP_TOO_SMALL = 1
@@ -44,6 +65,7 @@ class Outcome(enum.IntEnum):
 
     @property
     def failed(self) -> bool:
+        """True for every outcome but ``OK``."""
         return self is not Outcome.OK
 
 

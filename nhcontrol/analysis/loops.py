@@ -180,6 +180,32 @@ class AnalysisConfig:
         A registered system (:data:`nhcontrol.SYSTEMS`) with a ``model``
         (default ``"wmr"``); a system with its own blocks takes only the
         estimators it has blocks for (the derived systems: ``state``, ``hgo``).
+
+    Raises
+    ------
+    ValueError
+        An unknown scenario, a system without a model, an estimator the
+        analysis cannot take (saying why), an ε or uncertainty out of range,
+        or an unknown gain name.
+
+    See Also
+    --------
+    nhcontrol.analyze : the analysis of a configuration.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> cfg = nhcontrol.AnalysisConfig(estimator="hgo", eps=0.01)
+    >>> cfg.scenario, cfg.estimator, cfg.eps
+    ('tracking', 'hgo', 0.01)
+
+    The EKF is a discrete-time filter, not a normal-form observer:
+
+    >>> try:
+    ...     nhcontrol.AnalysisConfig(estimator="ekf")
+    ... except ValueError as exc:
+    ...     print(str(exc)[:50])
+    the linear analysis cannot take the 'ekf' estimato
     """
 
     scenario: str = "tracking"

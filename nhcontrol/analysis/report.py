@@ -271,6 +271,37 @@ def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP
         ``posture``, ``heading``; with ``tradeoff``, a ``tradeoff`` section
         (:meth:`~nhcontrol.analysis.tradeoff.TradeoffResult.table`) and
         ``Analysis.tradeoff``.
+
+    Raises
+    ------
+    ValueError
+        An ε of the grid that is not a finite number > 0, or a bad
+        ``tradeoff`` setting (:func:`~nhcontrol.analysis.tradeoff.tradeoff_sweep`).
+
+    See Also
+    --------
+    AnalysisConfig : what to analyse.
+
+    Notes
+    -----
+    The analysis linearizes the loop of ``cfg`` about its operating point
+    (python-control's ``linearize``) and reports poles and margins; it runs
+    no simulation unless ``tradeoff`` is given. ``nhcontrol analyze`` writes
+    its report and figures.
+
+    Examples
+    --------
+    The posture loop's heading subsystem, nominal parameters:
+
+    >>> import nhcontrol
+    >>> result = nhcontrol.analyze(nhcontrol.AnalysisConfig(scenario="posture"))
+    >>> list(result.report)
+    ['settings', 'observer', 'heading']
+    >>> heading = result.report["heading"]
+    >>> heading["hurwitz"], heading["c2"]["holds"]
+    (True, True)
+    >>> print(f"slowest pole {heading['margin_to_axis']:.2f} 1/s from the axis")
+    slowest pole 2.5... 1/s from the axis
     """
     analysis = _linear_analysis(cfg, eps_values, omega)
     if tradeoff is not None:
