@@ -268,7 +268,7 @@ def _choice_message(chosen: Path | None, notes: list[_Note], numba_dir: str | No
 _NUMBA_PROVIDED = frozenset({"numpy", "numba", "llvmlite", "math", "cmath", "operator",
                              "builtins", "ctypes", "cffi"})
 _CONSTANT = (bool, int, float, complex, str, bytes, type(None))
-_REACHED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_REACHED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _FILE_TOKENS: dict = {}
 
 
@@ -678,7 +678,8 @@ _FIRST_COMPILE_HOOKS = []
 
 
 def on_first_compile(hook) -> None:
-    """Call ``hook()`` when this process starts its first compilation (see :func:`announce_compile`).
+    """Call ``hook()`` when this process starts its first compilation
+    (see :func:`announce_compile`).
 
     :mod:`nhcontrol.fast.ahead` starts compiling the integrator there. A hook
     that raises is ignored: what it speeds up happens anyway.

@@ -61,12 +61,24 @@ from ..kernel import kernel, wrap_angle
 from ..registry import CONTROLLERS, ControllerEntry
 from ..systems.model import bind_kernels, nominal_of
 from ..systems.wmr import WMRParameters, linearizing_torque
-from .bsmc import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, POSTURE_GAINS, TRACKING_GAINS, BSMCGains, clip_torque, coerce_gains,
-                   controller_check, controller_params, estimate_to_normal, position_chain)
+from .bsmc import (
+    CONTROLLER_INPUTS,
+    CONTROLLER_OUTPUTS,
+    POSTURE_GAINS,
+    TRACKING_GAINS,
+    BSMCGains,
+    clip_torque,
+    coerce_gains,
+    controller_check,
+    controller_params,
+    estimate_to_normal,
+    position_chain,
+)
 from .compiled import BlockKernels, compiled_block
 
 __all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
-           "backstepping_terms", "backstepping_rhs", "backstepping_output", "BS_TERM_NAMES", "BS_STATES", "BS_PREFIX"]
+           "backstepping_terms", "backstepping_rhs", "backstepping_output", "BS_TERM_NAMES",
+           "BS_STATES", "BS_PREFIX"]
 
 #: Intermediate quantities returned by :func:`backstepping_terms`, in order.
 BS_TERM_NAMES = ("s1", "z", "s2", "D", "phi1", "dphi1", "phi2", "dphi2", "phi3", "dphi3",
@@ -102,6 +114,20 @@ class BacksteppingGains:
     ------
     ValueError
         If a value is not a number or out of its range; the message names it.
+
+    See Also
+    --------
+    backstepping_controller : the controller block these gains parametrize.
+
+    Examples
+    --------
+    >>> from nhcontrol.blocks import BacksteppingGains, BSMCGains
+    >>> BacksteppingGains()  # doctest: +NORMALIZE_WHITESPACE
+    BacksteppingGains(k1=3.5, k3=4.0, k4=20.0, c1=100.0, c2=1000.0, lam1=3.0625, lam2=4.0,
+                      delta=0.0, tau_max=inf)
+    >>> gains = BacksteppingGains.from_bsmc(BSMCGains(gamma1=20.0, mu1=0.5))
+    >>> gains.c1  # gamma1 / mu1
+    40.0
     """
 
     k1: float = 3.5
@@ -123,7 +149,7 @@ class BacksteppingGains:
         _check("tau_max", self.tau_max, "> 0 (inf: no bound)", lambda v: v > 0)
 
     @classmethod
-    def from_bsmc(cls, gains: BSMCGains, **overrides) -> "BacksteppingGains":
+    def from_bsmc(cls, gains: BSMCGains, **overrides) -> BacksteppingGains:
         """The documented gain rule: the same loop as the BSMC inside its boundary layers.
 
         k1, k3, k4, δ, τmax are copied; c_i = γ_i/μ_i; λ1 = k1²/4, λ2 = k3²/4
@@ -136,7 +162,7 @@ class BacksteppingGains:
         return cls(**base)
 
     @classmethod
-    def posture(cls, **overrides) -> "BacksteppingGains":
+    def posture(cls, **overrides) -> BacksteppingGains:
         """:meth:`from_bsmc` of the paper's posture BSMC gains (``BSMCGains.posture()``)."""
         return cls.from_bsmc(BSMCGains.posture(), **overrides)
 
@@ -240,7 +266,8 @@ def backstepping_law(chi, est, ref, g, p0):
 
 @kernel
 def backstepping_rhs(t, x, u, p):
-    """Block kernel: the integrator rates; u = [estimate (5), reference (11)], p = [gains (9), nominal (5)]."""
+    """Block kernel: the integrator rates; u = [estimate (5), reference (11)],
+    p = [gains (9), nominal (5)]."""
     _, dchi = backstepping_terms(x, u[:5], u[5:], p[:9])
     return dchi
 
@@ -286,6 +313,32 @@ def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
         estimate and reference signals; outputs ``tau_r, tau_l`` and the
         diagnostics ``s1, z, s2, D, c1_margin`` (as named by the BSMC; s1, s2
         are the last-step errors here, not sliding variables).
+
+    Raises
+    ------
+    ValueError
+        If a gain or nominal parameter overridden through ``params=`` is out
+        of its range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.blocks import backstepping_controller, circle
+    >>> ctrl = backstepping_controller()
+    >>> ctrl.state_labels, ctrl.initial_state
+    (['chi_theta', 'chi_eta'], array([0., 0.]))
+    >>> ctrl.params["ibs_c1"], ctrl.params["ibs_lam1"]
+    (100.0, 3.0625)
+
+    The integrators grow with the heading error and the error in η (the
+    lateral coordinate x sin θ − y cos θ): 10 cm ahead on the circle at
+    t = 0, where θr = π/2, η is off by 0.1 m:
+
+    >>> ref = circle()(0.0)
+    >>> est = ref[:5].copy()
+    >>> est[0] += 0.1
+    >>> print(np.round(ctrl.dynamics(0.0, ctrl.initial_state, np.concatenate([est, ref])), 12))
+    [0.  0.1]
     """
     gains = _backstepping_gains(TRACKING_GAINS if gains is None else gains)
     nominal = nominal or nominal_of(model)

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import types
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 from numba import njit
@@ -36,7 +36,8 @@ from ..exceptions import ParameterError
 #: angular speed of the pose, which the metrics and state feedback read.
 BODY_SPEEDS = ("v", "omega")
 
-__all__ = ["BODY_SPEEDS", "rebind", "bind_kernels", "parameter_check", "nominal_of", "DerivedParameters"]
+__all__ = ["BODY_SPEEDS", "rebind", "bind_kernels", "parameter_check", "nominal_of",
+           "DerivedParameters"]
 
 _REBOUND: dict = {}
 
@@ -149,10 +150,34 @@ def nominal_of(model):
 class DerivedParameters:
     """The parameters of a derived system, with the methods the loop needs of them.
 
-    Attributes
+    The counterpart, for any system of the class, of
+    :class:`~nhcontrol.systems.wmr.WMRParameters`: ``array``, ``scaled``,
+    ``with_values``, ``sample`` and ``to_params`` behave alike.
+
+    Parameters
     ----------
     names : tuple of str
+        Parameter names, in the order of the description's ``params``.
     values : tuple of float
+        Their values, each finite and >= 0.
+
+    Raises
+    ------
+    ValueError
+        If a value is not finite or negative; the message names it.
+
+    Examples
+    --------
+    >>> from nhcontrol.systems.model import DerivedParameters
+    >>> p = DerivedParameters(("m", "I"), (4.0, 2.5))
+    >>> p.array
+    array([4. , 2.5])
+    >>> p.scaled(2.0).values
+    (8.0, 5.0)
+    >>> p.with_values({"m": 5.0}).values
+    (5.0, 2.5)
+    >>> p.to_params("plant_")
+    {'plant_m': 4.0, 'plant_I': 2.5}
     """
 
     names: tuple
@@ -167,19 +192,20 @@ class DerivedParameters:
     def array(self) -> np.ndarray:
         return np.array(self.values, dtype=float)
 
-    def scaled(self, factor: float) -> "DerivedParameters":
+    def scaled(self, factor: float) -> DerivedParameters:
         return DerivedParameters(self.names, tuple(float(v) * factor for v in self.values))
 
-    def with_values(self, values) -> "DerivedParameters":
+    def with_values(self, values) -> DerivedParameters:
         """These parameters with some replaced by name; a ParameterError for an unknown one."""
         unknown = [k for k in values if k not in self.names]
         if unknown:
             raise ParameterError(f"the system has no parameter(s) {unknown}; its parameters: "
                                  f"{', '.join(self.names)}")
-        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v)) for n, v in
+        return DerivedParameters(self.names, tuple(number(f"nominal {n}", values.get(n, v))
+                                                   for n, v in
                                                    zip(self.names, self.values)))
 
-    def sample(self, rng: np.random.Generator, uncertainty: float) -> "DerivedParameters":
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> DerivedParameters:
         """Each value uniform within ±``uncertainty`` of these."""
         draws = rng.uniform(1 - uncertainty, 1 + uncertainty, len(self.values))
         return DerivedParameters(self.names, tuple(float(v) * d for v, d in

@@ -16,10 +16,11 @@ disturbance entering as τ − τd (Eq. 6 has ``+ B τd`` on the left)::
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Mapping
 
 import numpy as np
+
 from ..exceptions import ParameterError
 from ..kernel import kernel
 
@@ -54,10 +55,41 @@ class WMRParameters:
     Defaults are the paper's nominal values (Section 8): r = 0.05 m,
     m = 4 kg, 2L = 0.27 m, d = 0.05 m, I = 2.5 kg m².
 
+    Parameters
+    ----------
+    r : float
+        Wheel radius [m].
+    m : float
+        Total mass [kg].
+    L : float
+        Half the wheel track [m].
+    d : float
+        Offset of the centre of mass from the axle [m].
+    I : float
+        Moment of inertia about the axle mid-point [kg m²].
+
     Raises
     ------
     ValueError
         If any value is not a finite positive number; the message names it.
+
+    Notes
+    -----
+    The decoupling gains of the normal form are :attr:`P3` = L / (r I),
+    :attr:`P4` = 1 / (r m) and the Coriolis coupling :attr:`P5` = m d / I.
+
+    Examples
+    --------
+    >>> from nhcontrol.systems.wmr import WMRParameters
+    >>> p = WMRParameters()
+    >>> p.array
+    array([0.05 , 4.   , 0.135, 0.05 , 2.5  ])
+    >>> round(p.P3, 6), round(p.P4, 6), round(p.P5, 6)
+    (1.08, 5.0, 0.08)
+    >>> p.scaled(1.2).m  # +20 %
+    4.8
+    >>> p.to_params("plant_")
+    {'plant_r': 0.05, 'plant_m': 4.0, 'plant_L': 0.135, 'plant_d': 0.05, 'plant_I': 2.5}
     """
 
     r: float = 0.05
@@ -99,7 +131,7 @@ class WMRParameters:
         """m d / I, the Coriolis coupling."""
         return self.m * self.d / self.I
 
-    def scaled(self, factor: float | Mapping[str, float]) -> "WMRParameters":
+    def scaled(self, factor: float | Mapping[str, float]) -> WMRParameters:
         """Perturbed parameters: every value times ``factor``.
 
         Parameters
@@ -117,7 +149,7 @@ class WMRParameters:
             factors = dict.fromkeys(PARAMETER_NAMES, factor)
         return WMRParameters(**{n: getattr(self, n) * factors[n] for n in PARAMETER_NAMES})
 
-    def with_values(self, values: Mapping[str, float]) -> "WMRParameters":
+    def with_values(self, values: Mapping[str, float]) -> WMRParameters:
         """These parameters with some replaced by name (``{"m": 4.4}``).
 
         Raises
@@ -133,7 +165,7 @@ class WMRParameters:
                                  f"{', '.join(PARAMETER_NAMES)}")
         return replace(self, **values)
 
-    def sample(self, rng: np.random.Generator, uncertainty: float) -> "WMRParameters":
+    def sample(self, rng: np.random.Generator, uncertainty: float) -> WMRParameters:
         """Draw true parameters uniformly within ±``uncertainty`` of these.
 
         Parameters
@@ -153,7 +185,7 @@ class WMRParameters:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float], prefix: str,
-                    default: "WMRParameters | None" = None) -> "WMRParameters":
+                    default: WMRParameters | None = None) -> WMRParameters:
         """Inverse of :meth:`to_params`; names not in ``params`` keep ``default``."""
         base = asdict(default or cls())
         return cls(**{k: params.get(f"{prefix}{k}", v) for k, v in base.items()})
@@ -315,7 +347,8 @@ def _float_arrays(*arrays):
 
 
 class WMRModel:
-    """The WMR's normal form through the interface of :class:`~nhcontrol.systems.derived.DerivedModel`.
+    """The WMR's normal form through the interface of
+    :class:`~nhcontrol.systems.derived.DerivedModel`.
 
     What the linear analysis reads of a system (``SystemEntry.model``): the
     closed forms above, on ``z = [η, ξ1,1, ξ1,2, ξ2,1, ξ2,2]`` and the plant
