@@ -22,19 +22,6 @@ from numpydoc.docscrape import NumpyDocString
 import nhcontrol
 import nhcontrol.blocks
 
-#: Names documented on the branch r24-doc-blocks (nhcontrol/blocks/**, nhcontrol/systems/**);
-#: their Parameters and Examples checks are skipped until it is merged. The lead removes this
-#: set after the merge.
-PENDING = {
-    "BlockKernels", "compiled_block", "DerivedParameters", "DerivedModel", "derived_plant",
-    "derived_system", "Path", "circle", "lemniscate", "posture", "path_from_callable",
-    "reference_generator", "disturbance_source", "sensor", "wmr_plant", "state_estimator",
-    "hgo_estimator", "ehgo_estimator", "ekf_estimator", "sta_estimator", "observer_estimator",
-    "bsmc_controller", "backstepping_controller", "BSMCGains", "BacksteppingGains",
-    "torque_lag", "rate_limiter", "dc_motor", "WMRParameters",
-}
-PENDING_REASON = "documented in r24-doc-blocks"
-
 
 def _public():
     """(qualified name, object) of every function and class of both ``__all__`` lists."""
@@ -49,11 +36,6 @@ def _public():
 
 PUBLIC = _public()
 IDS = [name for name, _ in PUBLIC]
-
-
-def _skip_pending(name):
-    if name in PENDING:
-        pytest.skip(PENDING_REASON)
 
 
 def _doc(obj) -> str:
@@ -99,9 +81,50 @@ def test_has_docstring(name, entry):
     assert _doc(obj).strip(), f"{qualname} has no docstring"
 
 
+def _undocumented(obj) -> list[str] | None:
+    """The parameters of ``obj`` its Parameters section leaves out; None: it has no section.
+
+    ``*args`` and ``**kwargs`` count as documented when the docstring names them so.
+    """
+    params = _signature_parameters(obj)
+    init = _own_init(obj) if inspect.isclass(obj) else None
+    owners = [obj] + ([init] if init is not None else [])
+    documented = set()
+    for owner in owners:
+        doc = NumpyDocString(_doc(owner))
+        documented |= _documented_names(doc["Parameters"])
+        documented |= _documented_names(doc["Other Parameters"])
+        if inspect.isclass(obj):  # a dataclass's fields are its parameters
+            documented |= _documented_names(doc["Attributes"])
+    if params and not documented:
+        return None
+    text = "\n".join(_doc(o) for o in owners)
+    missing = []
+    for p in params:
+        star = {p.VAR_POSITIONAL: "*", p.VAR_KEYWORD: "**"}.get(p.kind)
+        if star is not None:
+            if star + p.name not in documented and star + p.name not in text:
+                missing.append(star + p.name)
+        elif p.name not in documented:
+            missing.append(p.name)
+    return missing
+
+
+def _run_examples(obj, qualname) -> tuple[int, int, str]:
+    """Run the ``>>>`` lines of ``obj``'s own docstring: (examples, failures, report)."""
+    finder = doctest.DocTestFinder(recurse=False)
+    runner = doctest.DocTestRunner(
+        optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    tests = finder.find(obj, qualname, globs={"np": np, "nhcontrol": nhcontrol})
+    report = []
+    for test in tests:
+        runner.run(test, out=report.append)
+    result = runner.summarize(verbose=False)
+    return sum(len(t.examples) for t in tests), result.failed, "".join(report)
+
+
 @pytest.mark.parametrize("name, entry", PUBLIC, ids=IDS)
 def test_parameters_documented(name, entry):
-    _skip_pending(name)
     qualname, obj = entry
     if inspect.isclass(obj) and issubclass(obj, enum.Enum):
         pytest.skip("an enumeration: its members are its documentation")
@@ -109,39 +132,14 @@ def test_parameters_documented(name, entry):
         pytest.skip("an exception without its own constructor")
     if inspect.isclass(obj) and not _has_own_signature(obj):
         pytest.skip("no constructor of its own")
-    params = _signature_parameters(obj)
-    if not params:
-        return
-    docs = [NumpyDocString(_doc(obj))]
-    if inspect.isclass(obj) and _own_init(obj) is not None and _doc(_own_init(obj)):
-        docs.append(NumpyDocString(_doc(_own_init(obj))))
-    documented = set()
-    for doc in docs:
-        documented |= _documented_names(doc["Parameters"])
-        documented |= _documented_names(doc["Other Parameters"])
-        if inspect.isclass(obj):  # a dataclass's fields are its parameters
-            documented |= _documented_names(doc["Attributes"])
-    assert documented, f"{qualname} has no numpydoc Parameters section"
-    text = "\n".join(_doc(o) for o in [obj] + ([_own_init(obj)] if inspect.isclass(obj)
-                                              and _own_init(obj) else []))
-    missing = []
-    for p in params:
-        if p.kind is p.VAR_POSITIONAL:
-            # documented as such: ``*args`` in the section, or mentioned in the text
-            if f"*{p.name}" not in documented and f"*{p.name}" not in text:
-                missing.append(f"*{p.name}")
-        elif p.kind is p.VAR_KEYWORD:
-            if f"**{p.name}" not in documented and f"**{p.name}" not in text:
-                missing.append(f"**{p.name}")
-        elif p.name not in documented:
-            missing.append(p.name)
+    missing = _undocumented(obj)
+    assert missing is not None, f"{qualname} has no numpydoc Parameters section"
     assert not missing, f"{qualname}: parameters not in its Parameters section: {missing}"
 
 
 @pytest.mark.parametrize("name, entry", [e for e in PUBLIC if inspect.isfunction(e[1][1])],
                          ids=[n for n, e in PUBLIC if inspect.isfunction(e[1])])
 def test_functions_have_returns(name, entry):
-    _skip_pending(name)
     qualname, obj = entry
     doc = NumpyDocString(_doc(obj))
     assert doc["Returns"] or doc["Yields"], f"{qualname} has no Returns section"
@@ -149,18 +147,61 @@ def test_functions_have_returns(name, entry):
 
 @pytest.mark.parametrize("name, entry", PUBLIC, ids=IDS)
 def test_examples(name, entry):
-    _skip_pending(name)
     qualname, obj = entry
-    doc = NumpyDocString(_doc(obj))
-    assert doc["Examples"], f"{qualname} has no Examples section"
-    finder = doctest.DocTestFinder(recurse=False)
-    runner = doctest.DocTestRunner(
-        optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    tests = finder.find(obj, qualname, globs={"np": np, "nhcontrol": nhcontrol})
-    examples = sum(len(t.examples) for t in tests)
+    assert NumpyDocString(_doc(obj))["Examples"], f"{qualname} has no Examples section"
+    examples, failed, report = _run_examples(obj, qualname)
     assert examples, f"{qualname}'s Examples section has no >>> lines"
-    report = []
-    for test in tests:
-        runner.run(test, out=report.append)
-    result = runner.summarize(verbose=False)
-    assert result.failed == 0, f"{qualname}'s examples failed:\n" + "".join(report)
+    assert failed == 0, f"{qualname}'s examples failed:\n{report}"
+
+
+def _sloppy(a, b, *args, c=1, **kwargs):
+    """A function documented badly.
+
+    Parameters
+    ----------
+    a : int
+        Documented.
+    *args
+        Documented as such.
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> 1 + 1
+    3
+    """
+
+
+def _careful(a, **kwargs):
+    """A function documented well.
+
+    Parameters
+    ----------
+    a : float
+        The number.
+    **kwargs
+        Passed on.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(2 / 3, 3)
+    0.667
+    >>> list(range(20))
+    [0, 1, ..., 19]
+    """
+
+
+def test_the_checks_can_fail():
+    # the helpers catch what they are there for, and pass what is right
+    assert _undocumented(_sloppy) == ["b", "c", "**kwargs"]
+    assert _undocumented(_careful) == []
+    assert _undocumented(lambda x: x) is None
+    assert _run_examples(_sloppy, "_sloppy")[:2] == (1, 1)
+    assert _run_examples(_careful, "_careful")[:2] == (2, 0)
