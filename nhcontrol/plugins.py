@@ -152,6 +152,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     Parameters
     ----------
     name : str
+        Its name in ``simulate(estimator=name)`` and ``--estimator``.
     build : callable
         ``build(spec) -> NonlinearIOSystem`` with outputs ``x_hat, y_hat,
         theta_hat, v_hat, omega_hat`` and inputs ``x_meas, y_meas,
@@ -161,6 +162,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     gains, validate, measures, discrete, uses_eps
         See :class:`~nhcontrol.registry.EstimatorEntry`.
     help : str
+        One line for ``--help``.
     forms : mapping, optional
         Its own discrete-time forms, ``{method: form(block, Ts, name)}``, the
         recommended first (see :attr:`~nhcontrol.registry.EstimatorEntry.forms`).
@@ -175,6 +177,7 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
     needs : sequence of str
         What it needs of the system (:data:`~nhcontrol.registry.ESTIMATOR_NEEDS`).
     replace : bool
+        Replace an entry of the same name instead of refusing.
 
     Returns
     -------
@@ -283,6 +286,7 @@ def register_reference(name: str, path, *, scenario: Any = None, help: str = "",
     Parameters
     ----------
     name : str
+        Its name in ``simulate(name)`` and ``--reference``.
     path : Path or callable
         A :class:`~nhcontrol.blocks.references.Path` or ``path() -> Path``; a
         path whose kernel is a numba function runs on the fast path.

@@ -328,6 +328,29 @@ class Registry(Generic[E], Mapping[str, E]):
         Entry-point group read on first use.
     builtins : sequence of str
         Modules whose import registers the built-in entries.
+
+    See Also
+    --------
+    nhcontrol.register_controller, nhcontrol.register_estimator,
+    nhcontrol.register_reference, nhcontrol.register_system
+
+    Examples
+    --------
+    The package's registries (:data:`nhcontrol.CONTROLLERS`,
+    :data:`nhcontrol.ESTIMATORS`, :data:`nhcontrol.REFERENCES`,
+    :data:`nhcontrol.SYSTEMS`, :data:`nhcontrol.ACTUATORS`) are mappings:
+
+    >>> import nhcontrol
+    >>> sorted(nhcontrol.CONTROLLERS)
+    ['backstepping', 'bsmc']
+    >>> "hgo" in nhcontrol.ESTIMATORS, nhcontrol.ESTIMATORS["hgo"].uses_eps
+    (True, True)
+    >>> nhcontrol.CONTROLLERS.origin("bsmc")
+    'built-in (nhcontrol.blocks.bsmc)'
+    >>> nhcontrol.CONTROLLERS["nope"]
+    Traceback (most recent call last):
+    ...
+    nhcontrol.exceptions.RegistryError: unknown controller 'nope'; registered: ...
     """
 
     def __init__(self, kind: str, entry_type: type, group: str, builtins: tuple[str, ...] = ()):

@@ -2,7 +2,8 @@
 that run.
 
 Modelled on python-control's ``tests/docstrings_test.py``: for every function and class
-of ``nhcontrol.__all__`` and ``nhcontrol.blocks.__all__``, the docstring exists, its
+of ``nhcontrol.__all__`` and ``nhcontrol.blocks.__all__`` (and the class of an instance
+there, the registries' :class:`~nhcontrol.registry.Registry`), the docstring exists, its
 Parameters section (a class's, or its ``__init__``'s; a dataclass may list its fields under
 Attributes) names each parameter of the signature, a function has Returns, and the Examples
 section exists and passes under :mod:`doctest` (ELLIPSIS | NORMALIZE_WHITESPACE). Each
@@ -31,6 +32,10 @@ def _public():
             obj = getattr(module, name)
             if inspect.isclass(obj) or inspect.isfunction(obj):
                 out.setdefault(name, (f"{module.__name__}.{name}", obj))
+            elif type(obj).__module__.startswith("nhcontrol."):
+                # an instance (the registries): its class, the page the reader gets
+                cls = type(obj)
+                out.setdefault(cls.__name__, (f"{cls.__module__}.{cls.__qualname__}", cls))
     return sorted(out.items())
 
 
