@@ -344,7 +344,7 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
         as one result set; the folder is checked before the first draw.
     dt, trace_dt : float
         Sample time of the metrics [s]; of the stored traces (envelopes) [s].
-    rtol, atol, max_step, bound
+    rtol, atol, max_step, bound : float, optional
         Integrator settings, as for :func:`nhcontrol.simulate.simulate`
         (defaults :data:`nhcontrol.run.RUN_DEFAULTS`).
     traces : bool
@@ -618,7 +618,8 @@ def _summary(table, settings, wall, failures=()) -> dict:
         if name in ("draw", "diverged", "status"):
             continue
         vals = col[ok & np.isfinite(col)]
-        stats[name] = ({f"p{q}": float(v) for q, v in zip(PERCENTILES, np.percentile(vals, PERCENTILES))}
+        cuts = np.percentile(vals, PERCENTILES) if vals.size else ()
+        stats[name] = ({f"p{q}": float(v) for q, v in zip(PERCENTILES, cuts)}
                        | {"mean": float(vals.mean()), "count": int(vals.size)} if vals.size else
                        {"count": 0})
     n = int(table["draw"].size)

@@ -159,7 +159,9 @@ def register_estimator(name: str, build: Callable, *, gains: Callable | None = N
         theta_meas, tau_r, tau_l`` (or the plant's ``x, y, theta, v, omega``,
         ``measures=False``);
         its ``initial_state`` attribute, if any, is its initial state.
-    gains, validate, measures, discrete, uses_eps
+    gains, validate : callable, optional
+        See :class:`~nhcontrol.registry.EstimatorEntry`.
+    measures, discrete, uses_eps : bool
         See :class:`~nhcontrol.registry.EstimatorEntry`.
     help : str
         One line for ``--help``.

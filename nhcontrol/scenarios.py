@@ -51,7 +51,8 @@ class Scenario:
     notes: str = field(default="", compare=False)
 
     def hgo_gains(self, eps: float | None = None) -> dict[str, float]:
-        """The HGO's keyword gains ``h11 … L_eta``, with ε1 = ε2 = ``eps`` (default ``self.eps``)."""
+        """The HGO's keyword gains ``h11 … L_eta``, with ε1 = ε2 = ``eps``
+        (default ``self.eps``)."""
         e = self.eps if eps is None else eps
         return dict(zip(("h11", "h12", "h21", "h22"), self.observer), eps1=e, eps2=e,
                     L_eta=self.L_eta)
@@ -70,7 +71,8 @@ SCENARIOS = {
                            notes="Figs. 2-3: xr = sin(0.04 t), yr = sin(0.08 t), one period 157 s"),
     "posture": Scenario("posture", "posture", POSTURE_GAINS, (5.0, 5.0, math.radians(90)),
                         (0.0, 0.0, math.radians(45)), 10.0, observer=_pairs(HGO_POSTURE),
-                        L_eta=HGO_POSTURE["L_eta"], notes="Figs. 5-6: stabilize (5 m, 5 m, 90 deg) to the origin"),
+                        L_eta=HGO_POSTURE["L_eta"],
+                        notes="Figs. 5-6: stabilize (5 m, 5 m, 90 deg) to the origin"),
 }
 
 
@@ -81,5 +83,6 @@ for _name, _sc in SCENARIOS.items():
 
 
 def get_scenario(name: str) -> Scenario:
-    """The scenario of the registered reference ``name`` (``circle``, ``lemniscate``, ``posture``, …)."""
+    """The scenario of the registered reference ``name`` (``circle``, ``lemniscate``,
+    ``posture``, …)."""
     return REFERENCES[name].scenario

@@ -35,7 +35,8 @@ from .run import RUN_DEFAULTS, run
 from .sampled import sampled
 from .spec import DEFAULT_SAMPLE_TIME, LoopSpec, given_settings, initial_state, resolve
 
-__all__ = ["check_memory", "simulate", "build", "run_loop", "LoopSetup", "CONTROLLERS", "ESTIMATORS"]
+__all__ = ["check_memory", "simulate", "build", "run_loop", "LoopSetup", "CONTROLLERS",
+           "ESTIMATORS"]
 
 
 @dataclass
@@ -215,20 +216,6 @@ def simulate(reference=None, *, dt=None, method=None, rtol=None, atol=None, max_
         the default, ``"lemniscate"``, ``"posture"``, and any you register),
         a Path, or a resolved :class:`~nhcontrol.spec.LoopSpec` (then no
         further ``settings``).
-    **settings
-        The loop: ``system``, ``controller``, ``estimator``,
-        ``uncertainty``, ``disturbance``, ``noise``, ``seed``, ``t_final``,
-        ``x0``, ``xhat0``, ``gains``, ``estimator_gains``, ``nominal``,
-        ``tau_max``, ``eps``, ``sample_time``, ``delay``, ``actuator``,
-        ``actuator_params``, ``robot``, ``pose_rate``, ``pose_latency``,
-        ``pose_dropout``, ``encoder_counts``, ``discretization``: each
-        described in :func:`nhcontrol.spec.resolve`, which checks them; a
-        setting left out or None takes :data:`nhcontrol.spec.LOOP_DEFAULTS`'
-        value (or the robot preset's). Estimators: ``"state"`` feeds the
-        true state back; ``"hgo"``, ``"ehgo"``, ``"sta"`` are observers of
-        the measured pose; ``"ekf"`` runs in a sampled-data loop. Under output
-        feedback the controller's torque is bounded (``tau_max``, 40 N·m by
-        default; ``resp.params["tau_max"]`` says which bound ran).
     dt : float, optional
         Output sample time [s] (default 0.01; :data:`nhcontrol.run.RUN_DEFAULTS`).
     method : str, optional
@@ -248,6 +235,21 @@ def simulate(reference=None, *, dt=None, method=None, rtol=None, atol=None, max_
         Overrides of the blocks' params (``plant_m``, ``bsmc_k1``, …),
         checked by the blocks on either path; ``resp.params`` records them
         (``"params"``) and the gains and parameters they changed.
+
+    **settings
+        The loop: ``system``, ``controller``, ``estimator``,
+        ``uncertainty``, ``disturbance``, ``noise``, ``seed``, ``t_final``,
+        ``x0``, ``xhat0``, ``gains``, ``estimator_gains``, ``nominal``,
+        ``tau_max``, ``eps``, ``sample_time``, ``delay``, ``actuator``,
+        ``actuator_params``, ``robot``, ``pose_rate``, ``pose_latency``,
+        ``pose_dropout``, ``encoder_counts``, ``discretization``: each
+        described in :func:`nhcontrol.spec.resolve`, which checks them; a
+        setting left out or None takes :data:`nhcontrol.spec.LOOP_DEFAULTS`'
+        value (or the robot preset's). Estimators: ``"state"`` feeds the
+        true state back; ``"hgo"``, ``"ehgo"``, ``"sta"`` are observers of
+        the measured pose; ``"ekf"`` runs in a sampled-data loop. Under output
+        feedback the controller's torque is bounded (``tau_max``, 40 N·m by
+        default; ``resp.params["tau_max"]`` says which bound ran).
 
     Returns
     -------

@@ -269,8 +269,9 @@ def _reference_entry(reference):
 def _not_applicable(estimator, **given):
     for name, value in given.items():
         if value is not None:
+            why = "reads the plant state" if not estimator.measures else "has no " + name
             raise ValueError(f"{name} does not apply to the {estimator.name!r} estimator "
-                             f"(it {'reads the plant state' if not estimator.measures else 'has no ' + name})")
+                             f"(it {why})")
 
 
 #: The loop settings' defaults, stated once: :func:`resolve` fills in these for the
@@ -656,6 +657,7 @@ def initial_state(loop, **given) -> np.ndarray:
     Parameters
     ----------
     loop : control.InterconnectedSystem
+        A closed loop whose blocks may carry an ``initial_state``.
     **given : array_like
         Initial states by block name.
 

@@ -6,8 +6,8 @@ from numba import njit
 from scipy.integrate import solve_ivp
 
 from nhcontrol.fast.bdf import integrator
-from nhcontrol.outcomes import Outcome, outcome
 from nhcontrol.fast.compile import compile_ode
+from nhcontrol.outcomes import Outcome, outcome
 
 
 @njit

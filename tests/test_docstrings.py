@@ -203,6 +203,27 @@ def _careful(a, **kwargs):
     """
 
 
+def _validation_config() -> tuple[set, set]:
+    import tomllib
+    from pathlib import Path
+    cfg = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    cfg = cfg["tool"]["numpydoc_validation"]
+    assert cfg["checks"][0] == "all"
+    return set(cfg["checks"][1:]), set(cfg["exclude_PR01"])
+
+
+@pytest.mark.parametrize("name, entry", PUBLIC, ids=IDS)
+def test_numpydoc_validation_passes(name, entry):
+    """numpydoc's own validator, with the short ignore list of pyproject.toml."""
+    from numpydoc.validate import validate
+    ignored, no_pr01 = _validation_config()
+    qualified, obj = entry
+    errors = validate(f"{obj.__module__}.{obj.__qualname__}")["errors"]
+    left = [(code, msg) for code, msg in errors if code not in ignored
+            and not (name in no_pr01 and code in ("PR01", "PR02"))]
+    assert not left, left
+
+
 def test_the_checks_can_fail():
     # the helpers catch what they are there for, and pass what is right
     assert _undocumented(_sloppy) == ["b", "c", "**kwargs"]

@@ -28,6 +28,7 @@ from nhcontrol.metrics import position_error
 from nhcontrol.plotting import signal
 from nhcontrol.simulate import build
 from nhcontrol.systems import wmr
+from nhcontrol.systems.derived import DerivedModel
 from nhcontrol.systems.examples import (
     INERTIAL_DDR_NOMINAL,
     coriolis_matrix,
@@ -35,7 +36,6 @@ from nhcontrol.systems.examples import (
     inertial_ddr_description,
     reduced_inertia,
 )
-from nhcontrol.systems.derived import DerivedModel
 from nhcontrol.systems.wmr import WMRParameters
 from nhcontrol.systems.wmr_symbolic import wmr_description
 

@@ -13,8 +13,15 @@ import pytest
 
 import nhcontrol
 from nhcontrol import fast
-from nhcontrol.blocks import (BSMCGains, bsmc_controller, disturbance_source, hgo_estimator,
-                              reference_generator, sensor, wmr_plant)
+from nhcontrol.blocks import (
+    BSMCGains,
+    bsmc_controller,
+    disturbance_source,
+    hgo_estimator,
+    reference_generator,
+    sensor,
+    wmr_plant,
+)
 from nhcontrol.cli import main
 from nhcontrol.exceptions import SimulationError
 from nhcontrol.loop import closed_loop

@@ -30,7 +30,8 @@ from .tradeoff import TradeoffResult, best_eps, predicted_best_eps, tradeoff_swe
 __all__ = ["AnalysisConfig", "analysis_estimators", "analysis_loop", "close_loop", "linearize",
            "operating_point",
            "mimo_disk_margin", "siso_margins", "stable_gain_interval", "analytic_hgo_poles",
-           "eps_sweep", "hgo_pole_check", "velocity_error_bound", "heading_analysis", "Analysis", "analyze",
+           "eps_sweep", "hgo_pole_check", "velocity_error_bound", "heading_analysis", "Analysis",
+           "analyze",
            "write_analysis"]
 __all__ += ["delay_margin", "delay_margins", "max_sample_time", "sample_time_margins"]
 __all__ += ["TradeoffResult", "best_eps", "predicted_best_eps", "tradeoff_sweep"]

@@ -268,7 +268,8 @@ class AnalysisConfig:
         return self.system_entry.model()
 
     def own_block(self, kind: str, name: str, **changes):
-        """The system's own block ``(kind, name)`` built on :attr:`spec` with ``changes``, or None."""
+        """The system's own block ``(kind, name)`` built on :attr:`spec` with ``changes``,
+        or None."""
         build = self.system_entry.blocks.get((kind, name))
         return None if build is None else build(self.spec.replace(**changes))
 

@@ -263,6 +263,7 @@ def analyze(cfg: AnalysisConfig, eps_values: Sequence[float] = DEFAULT_EPS_SWEEP
     Parameters
     ----------
     cfg : AnalysisConfig
+        What to linearize: scenario, estimator, system and gains.
     eps_values : sequence of float
         ε grid of the HGO sweeps (observer poles; HGO-loop margins). Unused
         for an observer without ε (the STA).

@@ -283,8 +283,10 @@ def posture() -> Path:
 
 
 def path_from_callable(fun: Callable[[float], tuple], name: str = "custom") -> Path:
-    """A user path: ``fun(t) -> (dx, dy)``, each the path coordinate and its
-    first four time derivatives (arrays of 5).
+    """A user path from ``fun(t) -> (dx, dy)``, each with four time derivatives.
+
+    ``dx`` and ``dy`` are arrays of 5: the path coordinate and its first four
+    time derivatives.
 
     A ``numba.njit`` function runs compiled on the fast path too; a plain
     Python function runs on the python-control path.

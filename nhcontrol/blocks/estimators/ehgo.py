@@ -212,8 +212,12 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
         of its polynomial divided by εi).
     L_eta : float
         Internal-observer gain Lη > 0.
-    p0, xhat0, name
-        As in :func:`hgo_estimator`; σ̂ starts at 0.
+    p0 : WMRParameters, optional
+        Nominal model, as in :func:`hgo_estimator`.
+    xhat0 : sequence of float
+        Initial pose guess, as in :func:`hgo_estimator`; σ̂ starts at 0.
+    name : str
+        Block name.
     model : optional
         The system's model (``SystemEntry.model()``), whose normal-form
         primitive the kernels call (:mod:`nhcontrol.systems.model`);

@@ -189,6 +189,13 @@ def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
         xhat_omega_l`` and ``P_i_j`` (row-major); outputs ``x_hat, y_hat,
         theta_hat, v_hat, omega_hat``.
 
+    Raises
+    ------
+    ValueError
+        If ``Ts`` is not finite and > 0, ``meas_std`` not finite and > 0,
+        ``accel_std`` not two finite values >= 0, or the initial estimate
+        or spread is bad.
+
     Notes
     -----
     Step k: update with z_k (H = [I₃ 0], heading innovation wrapped), then
@@ -207,13 +214,6 @@ def ekf_estimator(Ts: float = 1e-3, *, p0: WMRParameters | None = None,
     quasi-static for it, so under the full disturbance (a = 50 m/s²) expect
     v̂ errors up to ≈ √2·50/224 ≈ 0.32 m/s. A larger σa buys less lag for
     more noise in v̂. The HGO has the same structure, with ωn ∝ 1/ε.
-
-    Raises
-    ------
-    ValueError
-        If ``Ts`` is not finite and > 0, ``meas_std`` not finite and > 0,
-        ``accel_std`` not two finite values >= 0, or the initial estimate
-        or spread is bad.
 
     Examples
     --------
