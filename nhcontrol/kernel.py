@@ -700,17 +700,36 @@ def announce_compile() -> None:
                 pass
 
 
+#: Python frames numba's SSA pass may need while it compiles a loop's long straight-line
+#: functions: it recurses once per definition of a variable, past the default limit of
+#: 1000 for a robot preset's sampled loop (motor, pose sensor, delay, discrete observer).
+COMPILE_RECURSION = 20000
+
+
 class _CompileNotice(event.Listener):
-    """numba's event API: a compilation of one of ours starts (a cache load is no event)."""
+    """numba's event API: a compilation of one of ours starts (a cache load is no event).
+
+    While numba compiles, the recursion limit is at least :data:`COMPILE_RECURSION`
+    (restored when the outermost compilation ends).
+    """
+
+    def __init__(self):
+        self._depth, self._limit = 0, None
 
     def on_start(self, ev):
+        if self._depth == 0:
+            self._limit = sys.getrecursionlimit()
+            sys.setrecursionlimit(max(self._limit, COMPILE_RECURSION))
+        self._depth += 1
         func = getattr(ev.data.get("dispatcher"), "py_func", None)
         # (a jitclass's property functions have __module__ None)
         if (getattr(func, "__module__", None) or "").startswith("nhcontrol"):  # + loop modules
             announce_compile()
 
     def on_end(self, ev):
-        pass
+        self._depth -= 1
+        if self._depth == 0 and self._limit is not None:
+            sys.setrecursionlimit(self._limit)
 
 
 event.register("numba:compile", _CompileNotice())

@@ -36,7 +36,6 @@ import tempfile
 import types
 import warnings
 import weakref
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -472,30 +471,13 @@ def compile_loop(loop, position=("plant_x", "plant_y")) -> tuple[LoopModule, lis
     return _MEMO[digest], blocks
 
 
-#: Python frames numba's SSA pass may need for a loop's long straight-line functions: it
-#: recurses once per definition of a variable, past the default limit of 1000 for a
-#: robot preset's sampled loop (motor, pose sensor, delay, discrete observer).
-COMPILE_RECURSION = 20000
-
-
-@contextmanager
-def _deep_recursion():
-    old = sys.getrecursionlimit()
-    sys.setrecursionlimit(max(old, COMPILE_RECURSION))
-    try:
-        yield
-    finally:
-        sys.setrecursionlimit(old)
-
-
 def _module(modname: str, text: str, kernels: dict, cacheable: bool) -> LoopModule:
     """Import ``text`` from the cache directory (numba caches it there), or run it in memory."""
-    with _deep_recursion():
-        if cacheable:
-            path = _loops_dir() / f"{modname}.py"
-            _write(path, text)
-            return LoopModule(_load_file(str(path), modname, text), str(path), text)
-        return LoopModule(_exec(text, modname, kernels), None, text)
+    if cacheable:
+        path = _loops_dir() / f"{modname}.py"
+        _write(path, text)
+        return LoopModule(_load_file(str(path), modname, text), str(path), text)
+    return LoopModule(_exec(text, modname, kernels), None, text)
 
 
 def compile_ode(fun) -> LoopModule:
@@ -581,8 +563,7 @@ def _reload(path: str, modname: str, text: str) -> LoopModule:
     loops = _loops_dir()
     where = loops / Path(path).name if loops is not None else Path(path)
     _write(where, text)
-    with _deep_recursion():
-        return LoopModule(_load_file(str(where), modname, text), str(where), text)
+    return LoopModule(_load_file(str(where), modname, text), str(where), text)
 
 
 def _load_file(path: str, modname: str, text: str) -> types.ModuleType:
