@@ -19,7 +19,6 @@ The symbolic derivation and the kernels' compilation cost seconds, so they run o
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -105,6 +104,7 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     from ..systems.derived import (
         _finite_check,
         _vector,
+        body_speed_names,
         output_kernel,
         plant_kernels,
         system_params,
@@ -115,7 +115,7 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
     prm0 = system_params(system, params, prefix)
     names, default = list(prm0), np.array(list(prm0.values()))
     states = [str(s) for s in system.x]
-    outputs = states + [n for n in BODY_SPEEDS if n not in states]
+    outputs = states + body_speed_names(system)
     _check_named_speeds(system, pose, default)
     if compiled:
         kernels = BlockKernels(out=output_kernel(system, pose), rhs=plant_kernels(system),
@@ -138,30 +138,26 @@ def derived_plant(system: NonholonomicSystem, params=None, name: str = "plant",
 
 def _speeds_fn(system: NonholonomicSystem, pose=None):
     """NumPy form of the body-speed outputs of :func:`~nhcontrol.systems.derived.output_kernel`."""
-    from ..systems.derived import body_speed_names, pose_index
-    ix, iy, ith = pose_index(system, pose)
-    extra = body_speed_names(system)
+    from ..systems.derived import body_speed_names, body_speeds, pose_index
+    index, extra = pose_index(system, pose), body_speed_names(system)
 
     def speeds(x, p):
-        qdot = system.reduced_terms(x, p)[0]
-        v = qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith])
-        return np.array([{"v": v, "omega": qdot[ith]}[n] for n in extra], dtype=float)
+        speed = body_speeds(system, x, p, index)
+        return np.array([speed[n] for n in extra], dtype=float)
     return speeds
 
 
 def _check_named_speeds(system: NonholonomicSystem, pose, p) -> None:
     """A state named ``v`` or ``omega`` must equal that body speed (at generic states)."""
-    from ..systems.derived import pose_index
+    from ..systems.derived import body_speeds, pose_index
     states = [str(s) for s in system.x]
     named = [n for n in BODY_SPEEDS if n in states]
     if not named:
         return
-    ix, iy, ith = pose_index(system, pose)
+    index = pose_index(system, pose)
     rng = np.random.default_rng(0)
     for x in rng.uniform(-1.0, 1.0, (4, len(states))):
-        qdot = system.reduced_terms(x, p)[0]
-        speed = {"v": qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith]),
-                 "omega": qdot[ith]}
+        speed = body_speeds(system, x, p, index)
         for n in named:
             if not np.isclose(x[states.index(n)], speed[n], rtol=1e-9, atol=1e-12):
                 raise ValueError(f"{system.name}: its state {n!r} is not the body speed "

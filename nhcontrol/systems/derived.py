@@ -41,7 +41,7 @@ from .wmr import nf_coefficients as wmr_nf_coefficients
 from .wmr import pose_coordinates
 
 __all__ = ["DerivedModel", "plant_kernels", "output_kernel", "pose_index", "body_speed_names",
-           "system_params", "generate_kernel", "kernel_inline"]
+           "body_speeds", "system_params", "generate_kernel", "kernel_inline"]
 
 # β̄0 counts as singular where |det β̄0| <= this times max|β̄0 ij|² (scale-free).
 _BETA_RCOND = 1e-12
@@ -223,6 +223,15 @@ def body_speed_names(system: NonholonomicSystem) -> list[str]:
     return [n for n in BODY_SPEEDS if n not in states]
 
 
+def body_speeds(system: NonholonomicSystem, x, p, index) -> dict[str, float]:
+    """``{"v": ẋ cos θ + ẏ sin θ, "omega": θ̇}`` at the plant state ``x`` (q̇ = C ϖ, NumPy);
+    ``index``: :func:`pose_index`. The reference of :func:`output_kernel`'s speeds."""
+    ix, iy, ith = index
+    qdot = system.reduced_terms(x, p)[0]
+    return {"v": qdot[ix] * math.cos(x[ith]) + qdot[iy] * math.sin(x[ith]),
+            "omega": qdot[ith]}
+
+
 def output_kernel(system: NonholonomicSystem, pose=None):
     """A plant's output kernel: its state, then ``v = ẋ cos θ + ẏ sin θ`` and ``ω = θ̇``
     (q̇ = C ϖ at the true parameters) where the state does not carry them; made once."""
@@ -231,8 +240,7 @@ def output_kernel(system: NonholonomicSystem, pose=None):
     if (ix, iy, ith) in cache:
         return cache[ix, iy, ith]
     n_x = system.n + system.k
-    states = [str(s) for s in system.x]
-    extra = [n for n in BODY_SPEEDS if n not in states]
+    extra = body_speed_names(system)
     want_v, want_w = "v" in extra, "omega" in extra
     n_out = n_x + len(extra)
     qdot = generate_kernel("derived_qdot", [("x", list(system.x)), ("p", list(system.params))],
@@ -430,11 +438,9 @@ class DerivedModel:
 
     def estimate_from_state(self, x, p) -> np.ndarray:
         """``[x, y, θ, v, ω]`` with v = ẋ cos θ + ẏ sin θ, ω = θ̇ from q̇ = C ϖ."""
-        qdot = self.system.reduced_terms(x, p)[0]
         ix, iy, ith = self._index
-        th = x[ith]
-        v = qdot[ix] * math.cos(th) + qdot[iy] * math.sin(th)
-        return np.array([x[ix], x[iy], th, v, qdot[ith]])
+        speed = body_speeds(self.system, x, p, self._index)
+        return np.array([x[ix], x[iy], x[ith], speed["v"], speed["omega"]])
 
     @property
     def state_labels(self) -> tuple[str, ...]:
