@@ -34,6 +34,7 @@ import control as ct
 import numpy as np
 
 from ..blocks.references import REF_SIGNALS
+from ..systems.model import BODY_SPEEDS
 from ..systems.wmr import WMRModel, WMRParameters
 
 __all__ = ["ERROR_STATES", "error_plant", "error_observer", "reference_state",
@@ -92,7 +93,7 @@ def error_plant(true=None, torque_inputs: Sequence[str] = ("tau_r", "tau_l"),
         return model.nf_rhs(z, u[:2], no_disturbance, p) - reference_rate(ref)
 
     states = list(model.state_labels)
-    speeds = [n for n in ("v", "omega") if n not in states]
+    speeds = [n for n in BODY_SPEEDS if n not in states]
 
     def outfcn(t, e, u, prm):
         z = reference_state(u[2:]) + e
