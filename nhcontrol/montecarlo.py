@@ -55,7 +55,7 @@ from concurrent.futures import (
     as_completed,
 )
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -75,7 +75,8 @@ from .simulate import build
 from .spec import resolve
 from .systems.wmr import WMRParameters
 
-__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "run_chunk", "PERCENTILES"]
+__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "noise_seed_of", "run_chunk",
+           "PERCENTILES"]
 
 #: Percentiles reported in the summary.
 PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
@@ -118,6 +119,10 @@ class ChunkTask:
     trace_stride: int
     #: The study's own ``params=`` overrides (a loop on python-control; compiled: in ``base``).
     params: dict = field(default_factory=dict)
+    #: With ``noise_per_draw``: each draw's noise seed, and per noisy block of ``base``
+    #: (its index, its named params' count, its table for a seed).
+    noise_seeds: np.ndarray | None = None
+    reseed: tuple = ()
 
 
 @dataclass
@@ -133,13 +138,29 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _one_draw(task: ChunkTask, plant: np.ndarray, phase: float, overrides: np.ndarray):
+def noise_seed_of(seed: int, index: int) -> int:
+    """Draw ``index``'s noise seed under ``noise_per_draw`` (a study's noise root ``seed``)."""
+    return int(np.random.SeedSequence(seed, spawn_key=(index, 1)).generate_state(1)[0])
+
+
+def _reseeded(task: ChunkTask, noise_seed) -> FastLoop:
+    """``task.base`` with the noise tables of ``noise_seed`` (itself without one)."""
+    if noise_seed is None:
+        return task.base
+    values = list(task.base.param_values)
+    for i, named, table_for_seed in task.reseed:
+        values[i] = np.concatenate([values[i][:named], table_for_seed(int(noise_seed))])
+    return replace(task.base, param_values=tuple(values))
+
+
+def _one_draw(task: ChunkTask, plant: np.ndarray, phase: float, overrides: np.ndarray,
+              noise_seed=None):
     """Simulate one draw (:func:`nhcontrol.run.run`); metrics (nhcontrol.metrics) and traces."""
     params = {**task.params, **dict(zip(task.override_names, overrides)), "dist_phase": phase}
     rtol, atol, max_step, bound = task.tolerances
     compiled = isinstance(task.base, FastLoop)
-    ran = run(task.base, task.timepts, method=None if compiled else "LSODA", rtol=rtol,
-              atol=atol, max_step=max_step, bound=bound, params=params, progress=False,
+    ran = run(_reseeded(task, noise_seed), task.timepts, method=None if compiled else "LSODA",
+              rtol=rtol, atol=atol, max_step=max_step, bound=bound, params=params, progress=False,
               partial=True)
     sig, labels = ran.outputs, ran.output_labels  # the plant's include the true v, omega
     idx = {name: k for k, name in enumerate(labels)}
@@ -173,9 +194,10 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     """
     _fault_point(f"montecarlo:chunk:{int(task.indices[0])}")
     rows, traces = [], []
-    for plant, phase, over in zip(task.plants, task.phases, task.overrides):
+    seeds = task.noise_seeds if task.noise_seeds is not None else [None] * len(task.indices)
+    for plant, phase, over, noise_seed in zip(task.plants, task.phases, task.overrides, seeds):
         try:
-            row, tr = _one_draw(task, plant, phase, over)
+            row, tr = _one_draw(task, plant, phase, over, noise_seed)
         except Exception as exc:  # noqa: BLE001 - one draw's failure, kept as its row
             what = getattr(exc, "outcome", None) or Outcome.EXCEPTION  # a kernel's fault
             row = _outcome(what, getattr(exc, "t", None) or np.nan) | {
@@ -311,7 +333,7 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
                dt: float | None = None, trace_dt: float = 0.1, rtol: float | None = None,
                atol: float | None = None, max_step: float | None = None,
                bound: float | None = None, traces: bool = False, params: dict | None = None,
-               **settings) -> MonteCarloResult:
+               noise_per_draw: bool = False, **settings) -> MonteCarloResult:
     """Monte Carlo robustness study of the closed loop on the fast path.
 
     Parameters
@@ -352,6 +374,11 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
     params : dict, optional
         Overrides of the loop's block params, as for :func:`nhcontrol.simulate`
         (not those a draw sets: the true plant's and ``dist_phase``).
+    noise_per_draw : bool
+        Each draw its own measurement-noise sequence, of the seed
+        :func:`noise_seed_of` (the study's noise seed, the draw's index), in
+        the table's ``noise_seed`` column, instead of one sequence for all
+        draws. Needs measurement noise and the compiled path.
     **settings
         The loop, as for :func:`nhcontrol.simulate` (:func:`nhcontrol.spec.resolve`):
         ``system``, ``controller``, ``t_final``, ``disturbance`` (its phase is
@@ -363,7 +390,7 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
         ``pose_dropout``, ``encoder_counts``, ``discretization``): each draw
         then runs sampled (compiled: :func:`nhcontrol.fast.step_samples`).
         Every draw sees the same noise sequence (seed 0), so the draws differ
-        by their parameters and phase alone. The true parameters are the
+        by their parameters and phase alone, unless ``noise_per_draw``. The true parameters are the
         draws', so ``uncertainty`` here is the draws' half-width and ``seed``
         their root seed.
 
@@ -418,14 +445,15 @@ def montecarlo(n: int, uncertainty: float = 0.2, reference=None, estimator: str 
           else nullcontext()) as rs:
         result = _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt,
                         trace_dt, tolerances, check_params(params),
-                        dict(settings, reference=reference, estimator=estimator))
+                        dict(settings, reference=reference, estimator=estimator),
+                        bool(noise_per_draw))
         if rs is not None:
             result.write_into(rs, traces)
     return result
 
 
 def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, trace_dt,
-           tolerances, params, settings):
+           tolerances, params, settings, noise_per_draw=False):
     """The study of :func:`montecarlo` (its arguments checked), without the files."""
     # the nominal loop, resolved once; each draw then sets the true parameters and the phase
     spec = resolve(**settings, uncertainty=0.0)
@@ -454,6 +482,8 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
     tasks = _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances,
                    min(5.0, t_final / 2), stride, {} if isinstance(base, FastLoop) else params)
+    if noise_per_draw:
+        tasks = _noise_per_draw(tasks, setup, spec.seed)
 
     start = time.perf_counter()
     results = _run_tasks(tasks, executor, workers, n, progress)
@@ -463,6 +493,7 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
     loop = {k: v for k, v in spec.settings(params, setup.loop).items()
             if k not in ("uncertainty", "true", "seed")}
     run_settings = dict(n=n, uncertainty=uncertainty, seed=seed, noise_seed=spec.seed,
+                        noise_per_draw=noise_per_draw,
                         method="fast" if isinstance(base, FastLoop) else "LSODA",
                         chunk_size=chunk_size, rtol=tolerances[0], atol=tolerances[1],
                         max_step=tolerances[2], bound=tolerances[3], dt=dt, trace_dt=trace_dt,
@@ -487,6 +518,22 @@ def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, tr
                       values[i:i + chunk_size], timepts, tolerances, transient, stride,
                       params or {})
             for i in range(0, n, chunk_size)]
+
+
+def _noise_per_draw(tasks, setup, noise_root: int) -> list[ChunkTask]:
+    """The tasks with each draw's noise seed, and how to give ``base`` its noise tables."""
+    base = tasks[0].base
+    reseed = tuple((i, len(b.kernels.params), b.table_for_seed)
+                   for i, b in enumerate(setup.loop.syslist)
+                   if getattr(b, "table_for_seed", None) is not None)
+    if not reseed:
+        raise ParameterError("noise_per_draw needs measurement noise (noise > 0)")
+    if not isinstance(base, FastLoop):
+        raise ParameterError("noise_per_draw runs on the compiled path only; this loop has a "
+                             "block without kernels")
+    return [replace(t, noise_seeds=np.array([noise_seed_of(noise_root, int(i))
+                                             for i in t.indices]), reseed=reseed)
+            for t in tasks]
 
 
 def _run_tasks(tasks, executor, workers, n, progress) -> list[ChunkResult]:
@@ -599,6 +646,8 @@ def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
     for j, name in enumerate(tasks[0].parameter_names):
         table[name] = plants[:, j]
     table["dist_phase"] = np.concatenate([t.phases for t in tasks])
+    if tasks[0].noise_seeds is not None:
+        table["noise_seed"] = np.concatenate([t.noise_seeds for t in tasks]).astype(float)
     for name in STATUS_COLUMNS + tuple(metric_names):
         table[name] = np.array([row.get(name, np.nan) for row in rows], dtype=float)
     return table, np.concatenate([res.traces for res in results])

@@ -92,6 +92,7 @@ def sampled(sys, dt: float, substeps: int = 1, name: str | None = None) -> ct.No
         out.kernels, out.substeps = sys.kernels, substeps
         out.kernel_params = getattr(sys, "kernel_params", None)
         out.has_table = getattr(sys, "has_table", False)
+        out.table_for_seed = getattr(sys, "table_for_seed", None)
     return out
 
 

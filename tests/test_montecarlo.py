@@ -188,10 +188,10 @@ def test_a_draw_that_raises_is_its_own_row_with_the_cause(local, monkeypatch):
     mc = sys.modules["nhcontrol.montecarlo"]  # the package's montecarlo is the function
     real = mc._one_draw
 
-    def flaky(task, plant, phase, overrides):
+    def flaky(task, plant, phase, overrides, noise_seed=None):
         if plant[1] == local.table["m"][2]:
             raise FloatingPointError("overflow in the user's block")
-        return real(task, plant, phase, overrides)
+        return real(task, plant, phase, overrides, noise_seed)
 
     monkeypatch.setattr(mc, "_one_draw", flaky)
     res = montecarlo(6, seed=11, chunk_size=4, workers=1, **SHORT)

@@ -18,6 +18,7 @@ Timing and the estimators' reaction: ``docs/sensors.md``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -131,6 +132,18 @@ def noise_table(Ts: float, seed: int, t_final: float | None = None) -> np.ndarra
     """
     cells = NoiseSequence(np.ones(3), Ts, seed).unit_cells(_cells_for(t_final, Ts))
     return np.concatenate([[cells.shape[0]], cells.ravel()])
+
+
+def sensor_table(Ts: float, t_final: float | None, seed: int) -> np.ndarray:
+    """The table of :func:`sensor` for ``seed``: ``[Ts]`` and its noise table."""
+    return np.concatenate([[Ts], noise_table(Ts, seed, t_final)])
+
+
+def pose_sensor_table(Ts: float, m: int, lag: int, slots: int, t_final: float | None,
+                      seed: int) -> np.ndarray:
+    """The table of :func:`pose_sensor` for ``seed``: its header, noise and dropout tables."""
+    return np.concatenate([[Ts, m, lag, slots], noise_table(Ts, seed, t_final),
+                           dropout_table(seed, _cells_for(t_final, Ts, m))])
 
 
 def dropout_table(seed: int, count: int) -> np.ndarray:
@@ -260,11 +273,12 @@ def sensor(noise_std: float | Sequence[float] = 0.0, seed: int = 0, Ts: float = 
     if not np.any(std > 0):
         return compiled_block(BlockKernels(out=pose_passthrough_tuple), inputs=SENSOR_INPUTS,
                               outputs=SENSOR_OUTPUTS, params={}, name=name)
-    table = np.concatenate([[Ts], noise_table(Ts, seed, t_final)])
-    return compiled_block(BlockKernels(out=noisy_pose_tuple, params=_STD_NAMES),
-                          inputs=SENSOR_INPUTS, outputs=SENSOR_OUTPUTS,
-                          params=dict(zip(_STD_NAMES, std.tolist())), validate=_validate_stds,
-                          name=name, table=table)
+    sys = compiled_block(BlockKernels(out=noisy_pose_tuple, params=_STD_NAMES),
+                         inputs=SENSOR_INPUTS, outputs=SENSOR_OUTPUTS,
+                         params=dict(zip(_STD_NAMES, std.tolist())), validate=_validate_stds,
+                         name=name, table=sensor_table(Ts, t_final, seed))
+    sys.table_for_seed = functools.partial(sensor_table, Ts, t_final)  # a draw's own noise
+    return sys
 
 
 # ---------------------------------------------------------------- pose sensor with a rate
@@ -428,8 +442,7 @@ def pose_sensor(Ts: float, period: float | None = None, latency: float = 0.0,
     if pose0.shape != (3,) or not np.all(np.isfinite(pose0)):
         raise ValueError(f"pose sensor pose0 must be a finite (x, y, theta), got {pose0!r}")
     slots = -(-lag // m)  # a slot is rewritten m·slots ≥ l samples after it was filled
-    table = np.concatenate([[Ts, m, lag, slots], noise_table(Ts, seed, t_final),
-                            dropout_table(seed, _cells_for(t_final, Ts, m))])
+    table = pose_sensor_table(Ts, m, lag, slots, t_final, seed)
     states = ["x_held", "y_held", "theta_held"] + [
         f"{c}_delay{i}" for i in range(slots) for c in SENSOR_INPUTS]
     kernels = BlockKernels(out=pose_sensor_output_tuple, update=pose_sensor_update,
@@ -438,6 +451,7 @@ def pose_sensor(Ts: float, period: float | None = None, latency: float = 0.0,
                          states=states, params=dict(zip(_PS_NAMES, [*std.tolist(), dropout])),
                          validate=_validate_pose_sensor, name=name, dt=Ts, table=table)
     sys.initial_state = np.concatenate([pose0, np.zeros(3 * slots)])
+    sys.table_for_seed = functools.partial(pose_sensor_table, Ts, m, lag, slots, t_final)
     return sys
 
 

@@ -28,7 +28,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="number of draws (default 100)")
     add_loop_options(p, estimator=inspect.signature(montecarlo).parameters["estimator"].default,
                      estimators=[n for n, e in ESTIMATORS.items() if not e.discrete],
-                     noise_help=", and every draw sees the same noise sequence")
+                     noise_help=", and every draw sees the same noise sequence unless "
+                                "--noise-per-draw")
+    p.add_argument("--noise-per-draw", action="store_true",
+                   help="each draw its own noise sequence (its seed in draws.csv's noise_seed "
+                        "column)")
     p.add_argument("--seed", type=int, default=0, help="root seed of the draws (default 0)")
     p.add_argument("--chunk-size", type=positive_int, default=None, metavar="K",
                    help="draws per task (default: about four tasks per worker, at most 50)")
@@ -61,7 +65,7 @@ def run(args) -> int:
                          executor=client.get_executor() if client else None,
                          chunk_size=args.chunk_size, workers=args.workers,
                          progress=args.progress, out=args.out, traces=args.traces,
-                         **loop_settings(args))
+                         noise_per_draw=args.noise_per_draw, **loop_settings(args))
     finally:
         if client is not None:
             client.close()
