@@ -1,0 +1,337 @@
+"""The C99 export: the translator against numba, and processor-in-the-loop on the host.
+
+The host builds use the system gcc with the issue's flags (``-std=c99 -Wall -Wextra
+-Werror -pedantic -O2``, plus ``-Wdouble-promotion -Wfloat-conversion`` for float),
+load the module with ctypes and close the loop around the toolbox's plant
+(:func:`nhcontrol.export.pil.closed_loop`); the commands are compared with the
+toolbox's sampled-data loop on the same samples.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from numba import njit
+
+from nhcontrol.export import ExportError, export_c
+from nhcontrol.export.cgen import INT, REAL, Arr, CModule, TranslationError
+from nhcontrol.export.pil import (
+    CFLAGS,
+    FLOAT_FLAGS,
+    Firmware,
+    closed_loop,
+    compile_shared,
+    python_commands,
+)
+from nhcontrol.simulate import build
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None,
+                                reason="no C compiler (gcc) on this machine")
+
+#: Largest |Δτ| between the C float build and the Python (double) loop, relative to the
+#: torque bound, over the runs below. Float rounding (1e-7 relative) is amplified by the
+#: high-gain observer (1/ε² ~ 1e4 on the heading channel) and by the sliding term's
+#: boundary layer (γ/μ = 1000): a few per mille of the bound, where the command crosses
+#: the layer; measured 8e-4 of the bound on the circle (docs/export.md).
+FLOAT_TOLERANCE = 5e-3
+#: Double: the same operations in the same order as numba, so the commands agree to
+#: rounding (they agree bit for bit on this machine).
+DOUBLE_TOLERANCE = 1e-9
+
+# --- the translator ---------------------------------------------------------------
+
+SCALE = 2.5
+STEPS = 3
+
+
+@njit
+def _helper(a, b):
+    return a * b - SCALE, max(a, b)
+
+
+@njit
+def _constructs(x, y, v):
+    """One of each construct the kernels use."""
+    p, q = _helper(x, y)
+    r = min(p, q, 1.5) + abs(x - y) ** 2 - x ** 3 + y ** -2
+    if x > y and not y > 0.5:
+        s = math.sin(x) * math.exp(-abs(y))
+    elif 0.1 < x < 0.9:
+        s = math.atan2(y, x) + math.sqrt(abs(x) + 1.0)
+    else:
+        s = math.tanh(x) - math.log1p(abs(y)) + math.pi
+    t = s if r > 0.0 else -s
+    acc = 0.0
+    for i in range(STEPS):
+        acc += v[i] * (i + 1)
+    w = v[1:]
+    k = 0
+    while k < 10:
+        k += 3
+        if k > 6:
+            break
+    n = 7 // 2 - 7 % 3
+    out = np.empty(3)
+    out[0], out[1] = t + acc, w[0] + w[1] * n
+    out[2] = float(k) + math.floor(x * 3.0) + math.copysign(1.0, y) + r
+    return p, q, out
+
+
+@njit
+def _raises(x):
+    if x > 1.0:
+        raise ValueError("too big")
+    return 2.0 * x, x
+
+
+def _c_wrapper(mod, fn, argtypes, name="entry"):
+    """An extern function ``name(const double *in, double *out)`` around ``fn``'s C."""
+    cname, result = mod.function(fn, argtypes)
+    args, pos, pre = [], 0, []
+    for k, t in enumerate(argtypes):
+        if t == REAL:
+            args.append(f"in[{pos}]")
+            pos += 1
+        elif t == INT:
+            args.append(f"(long)in[{pos}]")
+            pos += 1
+        else:
+            args.append(f"in + {pos}")
+            pos += t.n
+    n = mod.size(result) if not isinstance(result, str) else 1
+    body = (f"{cname}({', '.join(args)}, out);" if not isinstance(result, str)
+            else f"out[0] = {cname}({', '.join(args)});")
+    text = ("#include <math.h>\ntypedef double nhc_real;\n" + mod.text()
+            + f"void {name}(const double *in, double *out);\n"
+            f"void {name}(const double *in, double *out) {{ {' '.join(pre)}{body} }}\n")
+    return text, pos, n
+
+
+def _load(text, tmp_path, stem):
+    src = tmp_path / f"{stem}.c"
+    src.write_text(text)
+    lib = tmp_path / f"{stem}.so"
+    done = subprocess.run(["gcc", *CFLAGS, "-shared", "-fPIC", str(src), "-o", str(lib),
+                           "-lm"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return ctypes.CDLL(str(lib))
+
+
+def _call(lib, values, n_out):
+    d = ctypes.c_double
+    out = (d * n_out)()
+    lib.entry((d * len(values))(*values), out)
+    return np.array(out[:])
+
+
+def test_translator_constructs_match_numba(tmp_path, rng):
+    mod = CModule("double")
+    text, n_in, n_out = _c_wrapper(mod, _constructs, (REAL, REAL, Arr(3)))
+    assert "nhc_out" in text and "(v) + 1" in text  # a slice is a pointer offset
+    lib = _load(text, tmp_path, "constructs")
+    for _ in range(300):
+        x, y = rng.uniform(-2, 2, 2)
+        v = rng.normal(size=3)
+        p, q, out = _constructs(x, y, v)
+        want = np.array([p, q, *out])
+        got = _call(lib, [x, y, *v], n_out)
+        np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-15)
+
+
+def test_translator_raise_gives_nan(tmp_path):
+    mod = CModule("double")
+    text, _, n_out = _c_wrapper(mod, _raises, (REAL,))
+    lib = _load(text, tmp_path, "raises")
+    assert np.array_equal(_call(lib, [0.5], n_out), [1.0, 0.5])
+    assert np.all(np.isnan(_call(lib, [2.0], n_out)))
+
+
+def test_translator_float_build_compiles_clean(tmp_path):
+    mod = CModule("float")
+    mod.function(_constructs, (REAL, REAL, Arr(3)))
+    text = ("#include <math.h>\ntypedef float nhc_real;\n" + mod.text()
+            + "void use(float *o);\nvoid use(float *o) { float v[3] = {1, 2, 3}; "
+            + "nhk_test_export_c__constructs(0.5f, 0.25f, v, o); }\n")
+    src = tmp_path / "f.c"
+    src.write_text(text)
+    done = subprocess.run(["gcc", *CFLAGS, *FLOAT_FLAGS, "-c", str(src), "-o",
+                           str(tmp_path / "f.o")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "sinf(" in text and "expf(" in text and "2.5f" in text
+
+
+@njit
+def _unsupported(x):
+    return [v for v in (x, x)]
+
+
+@njit
+def _string(x):
+    s = "a"
+    return x, s
+
+
+def test_translator_refuses_with_function_and_line():
+    for fn, what in ((_unsupported, "ListComp"), (_string, "not a number")):
+        with pytest.raises(TranslationError) as err:
+            CModule().function(fn, (REAL,))
+        msg = str(err.value)
+        assert fn.__name__ in msg and "test_export_c.py:" in msg and what in msg
+        assert "\n" not in msg
+
+
+# --- processor in the loop ---------------------------------------------------------
+
+_EXPORTS: dict = {}
+
+
+def _firmware(tmp_path_factory, precision="double", **settings):
+    key = (precision, tuple(sorted(settings.items())))
+    if key not in _EXPORTS:
+        folder = tmp_path_factory.mktemp("export")
+        mod = export_c(sequence_seconds=0, out=folder, precision=precision, **settings)
+        _EXPORTS[key] = mod, Firmware(compile_shared(folder, precision), mod)
+    return _EXPORTS[key]
+
+
+def _pil(tmp_path_factory, seconds, precision="double", **settings):
+    mod, fw = _firmware(tmp_path_factory, precision, **settings)
+    setup = build(mod.spec.replace(t_final=seconds))
+    n = int(round(seconds / mod.spec.sample_time))
+    c = closed_loop(fw, setup, n)
+    p = python_commands(setup, n)
+    return c, p, mod
+
+
+CASES = {
+    "circle-hgo": dict(),
+    "posture-hgo": dict(reference="posture"),
+    "circle-sta": dict(estimator="sta"),
+    "circle-ehgo": dict(estimator="ehgo"),
+    "circle-backstepping": dict(controller="backstepping"),
+    "burger-motors-delay": dict(robot="turtlebot3_burger", delay=1e-3),
+    "derived-inertial": dict(system="inertial_ddr"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_pil_double_matches_python_loop(tmp_path_factory, case):
+    c, p, mod = _pil(tmp_path_factory, 1.0, **CASES[case])
+    assert c["tau"].shape == p["tau"].shape == (1000, 2)
+    assert np.all(np.isfinite(c["tau"]))
+    # the run is a real one: the commands move, and reach the bound at the start
+    assert np.ptp(p["tau"]) > 0.1 * mod.info["tau_max"]
+    np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
+
+
+def test_pil_float_within_stated_tolerance(tmp_path_factory):
+    c, p, mod = _pil(tmp_path_factory, 1.0, precision="float")
+    err = np.max(np.abs(c["tau"] - p["tau"])) / mod.info["tau_max"]
+    assert err < FLOAT_TOLERANCE
+    assert err > 0  # a float build is not the double one
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["circle-hgo", "posture-hgo", "burger-motors-delay"])
+def test_pil_ten_seconds(tmp_path_factory, case):
+    c, p, mod = _pil(tmp_path_factory, 10.0, **CASES[case])
+    np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
+    cf, pf, _ = _pil(tmp_path_factory, 10.0, precision="float", **CASES[case])
+    assert np.max(np.abs(cf["tau"] - pf["tau"])) / mod.info["tau_max"] < FLOAT_TOLERANCE
+
+
+def test_status_flags_follow_the_controller(tmp_path_factory):
+    c, p, mod = _pil(tmp_path_factory, 1.0)
+    sig = p["signals"]
+    np.testing.assert_allclose(c["c1_margin"], sig["c1_margin"], rtol=0, atol=1e-9)
+    bound = mod.info["tau_max"]
+    at_bound = (np.abs(sig["tau_r"]) >= bound) | (np.abs(sig["tau_l"]) >= bound)
+    assert np.array_equal(c["saturated"].astype(bool), at_bound) and at_bound.any()
+
+
+def test_reference_functions_match_the_reference_block(tmp_path_factory):
+    mod, fw = _firmware(tmp_path_factory)
+    setup = build(mod.spec.replace(t_final=1.0))
+    ref_block = {b.name: b for b in setup.loop.syslist}["reference"]
+    for t in np.linspace(0.0, 1.0, 7):
+        want = ref_block.output(t, [], [])
+        np.testing.assert_allclose(fw.reference(t), want, rtol=1e-15, atol=1e-15)
+
+
+def test_drive_voltage_is_the_actuators(rng):
+    """The exported voltage law equals the one inside the actuator's armature rhs."""
+    from nhcontrol.blocks.actuators import XL430_W250, motor_inversion_rhs
+    from nhcontrol.export.drive import inversion_voltage
+    p = np.array([getattr(XL430_W250, n) for n in
+                  ("R", "La", "kt", "ke", "N", "eta", "V_max", "i_max", "wc")])
+    for _ in range(200):
+        x = rng.normal(size=2)
+        u = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-8, 8, 2)])
+        d = motor_inversion_rhs(0.0, x, u, p)
+        for j in range(2):
+            emf = p[3] * p[4] * u[2 + j]
+            v = inversion_voltage(u[j], u[2 + j], p)
+            assert d[j] == (v - p[0] * x[j] - emf) / p[1]
+
+
+def test_module_writes_and_replaces_a_result_set(tmp_path):
+    out = tmp_path / "mod"
+    export_c(out=out, sequence_seconds=0.05)
+    names = sorted(f.name for f in out.iterdir())
+    assert {"nhcontrol_ctrl.h", "nhcontrol_ctrl.c", "main.c", "README.md", "sequence.csv",
+            "export.json"} <= set(names)
+    export_c(out=out, sequence_seconds=0)  # a re-export replaces the module whole
+    assert not (out / "sequence.csv").exists()
+    text = (out / "nhcontrol_ctrl.c").read_text()
+    assert "malloc" not in text and "#include <math.h>" in text
+    assert "#include" not in text.replace("#include <math.h>", "").replace(
+        '#include "nhcontrol_ctrl.h"', "")
+
+
+def test_example_replays_the_stored_sequence(tmp_path):
+    out = tmp_path / "mod"
+    export_c(out=out, sequence_seconds=0.3)
+    exe = tmp_path / "example"
+    done = subprocess.run(["gcc", *CFLAGS, str(out / "main.c"), str(out / "nhcontrol_ctrl.c"),
+                           "-o", str(exe), "-lm"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    run = subprocess.run([str(exe), str(out / "sequence.csv")], capture_output=True, text=True)
+    got = np.loadtxt(run.stdout.splitlines(), delimiter=",")
+    seq = np.loadtxt(out / "sequence.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(got[:, 1:3], seq[:, 7:9], rtol=0, atol=DOUBLE_TOLERANCE)
+
+
+@pytest.mark.parametrize("settings, words", [
+    (dict(estimator="ekf"), ["estimator 'ekf'", "supported:"]),
+    (dict(controller="nope"), ["controller 'nope'", "supported:"]),
+    (dict(sample_time=0.05), ["beyond the largest stable sample time"]),
+    (dict(gains={"k1": -1.0}), ["k1"]),
+    (dict(reference="posture", gains={"gamma1": 0.3}), ["C2"]),
+    (dict(gains={"delta": 0.0}, reference="lemniscate"), ["C1"]),
+])
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, settings, words):
+    out = tmp_path / "never"
+    with pytest.raises(ExportError) as err:
+        export_c(out=out, sequence_seconds=0, **settings)
+    msg = str(err.value)
+    assert "\n" not in msg and all(w in msg for w in words), msg
+    assert not out.exists()
+
+
+def test_hurwitz_failure_of_observer_gains(tmp_path):
+    with pytest.raises(ExportError, match="Hurwitz"):
+        export_c(gains={"estimator": {"h11": -2.0}}, out=tmp_path / "x", sequence_seconds=0)
+    assert not (tmp_path / "x").exists()
+
+
+def test_double_literals_round_trip():
+    from nhcontrol.export.cgen import c_literal
+    for v in (0.1, 1e-12, 2.0 / 3.0, math.pi, 5.0, -3.25e7):
+        assert float(c_literal(v)) == v
+        assert np.float32(float(c_literal(v, "float")[:-1])) == np.float32(v)
+    assert c_literal(math.inf) == "HUGE_VAL" and c_literal(math.inf, "float") == "HUGE_VALF"
