@@ -23,6 +23,7 @@ from nhcontrol.export.cgen import INT, REAL, Arr, CModule, TranslationError
 from nhcontrol.export.pil import (
     CFLAGS,
     FLOAT_FLAGS,
+    FLOAT_TOLERANCE,
     Firmware,
     closed_loop,
     compile_shared,
@@ -33,12 +34,6 @@ from nhcontrol.simulate import build
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None,
                                 reason="no C compiler (gcc) on this machine")
 
-#: Largest |Δτ| between the C float build and the Python (double) loop, relative to the
-#: torque bound, over the runs below. Float rounding (1e-7 relative) is amplified by the
-#: high-gain observer (1/ε² ~ 1e4 on the heading channel) and by the sliding term's
-#: boundary layer (γ/μ = 1000): a few per mille of the bound, where the command crosses
-#: the layer; measured 8e-4 of the bound on the circle (docs/export.md).
-FLOAT_TOLERANCE = 5e-3
 #: Double: the same operations in the same order as numba, so the commands agree to
 #: rounding (they agree bit for bit on this machine).
 DOUBLE_TOLERANCE = 1e-9

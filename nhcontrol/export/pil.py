@@ -23,11 +23,17 @@ import numpy as np
 from ..blocks.compiled import kernel_vector
 from .module import FIRMWARE_BLOCKS
 
-__all__ = ["CFLAGS", "FLOAT_FLAGS", "compile_shared", "Firmware", "closed_loop",
+__all__ = ["CFLAGS", "FLOAT_FLAGS", "FLOAT_TOLERANCE", "compile_shared", "Firmware", "closed_loop",
            "python_commands", "compiler"]
 
 #: The flags of the processor-in-the-loop builds (the issue's).
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+#: The stated tolerance of a float build: the largest |Δτ| between its commands and the
+#: Python (double) loop's, relative to the torque bound. Float rounding (6e-8 relative)
+#: is amplified by the high-gain observer (its injection gains h/ε² ~ 3e4 on a channel)
+#: and by the sliding term's boundary layer (slope γ/μ = 1000 s⁻¹) where a command
+#: crosses it; docs/export.md has the figures measured against it.
+FLOAT_TOLERANCE = 5e-3
 #: Added for a float build: every promotion to double and every narrowing is an error.
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 

@@ -1,0 +1,136 @@
+"""Cross builds of an exported module: a Cortex-M4F object and an ARM Linux example.
+
+:func:`cortex_m4` compiles ``nhcontrol_ctrl.c`` with ``arm-none-eabi-gcc`` for a
+Cortex-M4F (``-mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard -Os``, the
+host build's warnings as errors), links it into a bare image against newlib's libm
+(so every function it calls resolves), and reads ``arm-none-eabi-size`` and the
+stack: ``-fstack-usage`` gives each function's frame, ``-fcallgraph-info=su`` the
+calls, so the worst case of ``nhc_step`` is its frame plus the deepest chain of the
+module's functions it calls (the C library's frames are not known: named apart).
+:func:`arm_linux_example` builds ``main.c`` static with ``arm-linux-gnueabihf-gcc`` and
+runs it under ``qemu-arm`` on the stored sequence.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+from .pil import CFLAGS, FLOAT_FLAGS
+
+__all__ = ["M4_FLAGS", "cortex_m4", "arm_linux_example", "stack_usage", "tools_missing"]
+
+M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os")
+_WARN = tuple(f for f in CFLAGS if f != "-O2")
+
+
+def tools_missing(*tools) -> list[str]:
+    """The tools of ``tools`` not on the PATH."""
+    return [t for t in tools if shutil.which(t) is None]
+
+
+def _run(cmd, **kw):
+    done = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, **kw)
+    if done.returncode:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} failed:\n{done.stderr}")
+    return done
+
+
+def stack_usage(ci_text: str, root: str = "nhc_step") -> dict:
+    """The worst-case stack of ``root`` from a ``-fcallgraph-info=su`` file.
+
+    Returns ``frame`` (root's own), ``worst`` (the deepest chain of known frames),
+    ``path`` (its functions) and ``external`` (called functions of unknown frame:
+    the C library's).
+    """
+    frames, edges, external = {}, {}, set()
+    for m in re.finditer(r'node: \{ title: "([^"]+)" label: "([^"]*)"', ci_text):
+        title, label = m.groups()
+        size = re.search(r"(\d+) bytes \((static|dynamic)", label)
+        if size:
+            frames[title] = int(size.group(1))
+    for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ci_text):
+        edges.setdefault(m.group(1), set()).add(m.group(2))
+    roots = [t for t in frames if t == root or t.endswith(":" + root)]
+    if not roots:
+        raise ValueError(f"{root} is not in the call graph")
+
+    def deepest(node, seen):
+        best, path = 0, []
+        for callee in edges.get(node, ()):
+            if callee in seen:
+                continue
+            if callee not in frames:
+                external.add(callee)
+                continue
+            d, p = deepest(callee, seen | {callee})
+            if d > best:
+                best, path = d, p
+        return frames[node] + best, [node, *path]
+
+    worst, path = deepest(roots[0], {roots[0]})
+    return {"frame": frames[roots[0]], "worst": worst,
+            "path": [p.split(":")[-1] for p in path], "external": sorted(external)}
+
+
+def _size(tool, obj) -> dict:
+    out = _run([tool, obj]).stdout.splitlines()[-1].split()
+    return {"text": int(out[0]), "data": int(out[1]), "bss": int(out[2])}
+
+
+_STUB = """#include "nhcontrol_ctrl.h"
+int main(void);
+int main(void)
+{
+    static nhc_ctx ctx;
+    nhc_real pose[3] = {0, 0, 0}, ref[NHC_N_REF], cmd[2];
+    nhc_init(&ctx, pose);
+    nhc_reference(0, ref);
+    nhc_step(&ctx, 0, pose, 1, ref, cmd);
+    return cmd[0] > 0;
+}
+"""
+
+
+def cortex_m4(folder, work=None) -> dict:
+    """Build ``folder``'s module (a float export) for a Cortex-M4F; sizes and stack.
+
+    Returns
+    -------
+    dict
+        ``object``: text, data, bss of ``nhcontrol_ctrl.o``; ``image``: those of a
+        bare image (a stub main calling every function, newlib's libm linked);
+        ``stack``: :func:`stack_usage` of ``nhc_step``; ``command``: the compile line.
+    """
+    folder = Path(folder)
+    work = Path(work) if work is not None else folder / "m4"
+    work.mkdir(parents=True, exist_ok=True)
+    obj = work / "nhcontrol_ctrl.o"
+    cmd = ["arm-none-eabi-gcc", *_WARN, *FLOAT_FLAGS, *M4_FLAGS, "-fstack-usage",
+           "-fcallgraph-info=su", "-c", folder / "nhcontrol_ctrl.c", "-o", obj]
+    _run(cmd, cwd=work)
+    ci = next(work.glob("*.ci")).read_text()
+    stub = work / "stub.c"
+    stub.write_text(_STUB)
+    image = work / "image.elf"
+    _run(["arm-none-eabi-gcc", *_WARN, *FLOAT_FLAGS, *M4_FLAGS, "--specs=nosys.specs",
+          f"-I{folder}", stub, folder / "nhcontrol_ctrl.c", "-o", image, "-lm"], cwd=work)
+    return {"object": _size("arm-none-eabi-size", obj),
+            "image": _size("arm-none-eabi-size", image),
+            "stack": stack_usage(ci),
+            "command": " ".join(str(c) for c in cmd[:-4]) + " -c nhcontrol_ctrl.c"}
+
+
+def arm_linux_example(folder, sequence=None, work=None) -> str:
+    """``main.c`` built static for ARM Linux (hard float) and run under ``qemu-arm``;
+    its output (the commands on the sequence)."""
+    folder = Path(folder)
+    work = Path(work) if work is not None else folder / "armhf"
+    work.mkdir(parents=True, exist_ok=True)
+    exe = work / "nhc_example"
+    _run(["arm-linux-gnueabihf-gcc", *CFLAGS, *FLOAT_FLAGS, "-static", folder / "main.c",
+          folder / "nhcontrol_ctrl.c", "-o", exe, "-lm"])
+    seq = Path(sequence) if sequence is not None else folder / "sequence.csv"
+    return _run(["qemu-arm", exe, seq]).stdout
