@@ -28,6 +28,7 @@ COMMANDS = {"simulate": "simulate one closed-loop run",
             "montecarlo": "Monte Carlo robustness study (fast compiled path)",
             "analyze": "linearized HGO poles, closed-loop Hurwitz checks and margins",
             "reproduce": "reproduce the paper's figures and tables",
+            "export": "export the digital controller and observer as C99",
             "plugins": "list the registered blocks, where each came from, and the plugins "
                        "that failed to load"}
 

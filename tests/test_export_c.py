@@ -88,7 +88,7 @@ def _c_wrapper(mod, fn, argtypes, name="entry"):
     """An extern function ``name(const double *in, double *out)`` around ``fn``'s C."""
     cname, result = mod.function(fn, argtypes)
     args, pos, pre = [], 0, []
-    for k, t in enumerate(argtypes):
+    for t in argtypes:
         if t == REAL:
             args.append(f"in[{pos}]")
             pos += 1
@@ -212,9 +212,13 @@ CASES = {
     "burger-motors-delay": dict(robot="turtlebot3_burger", delay=1e-3),
     "derived-inertial": dict(system="inertial_ddr"),
 }
+#: The derived system's kernels compile in memory in every process (half a minute):
+#: its closed loop runs in the slow set, its model primitive's translation by default.
+SLOW_CASES = ("derived-inertial",)
 
 
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES
+                                  else c for c in CASES])
 def test_pil_double_matches_python_loop(tmp_path_factory, case):
     c, p, mod = _pil(tmp_path_factory, 1.0, **CASES[case])
     assert c["tau"].shape == p["tau"].shape == (1000, 2)
@@ -330,3 +334,40 @@ def test_double_literals_round_trip():
         assert float(c_literal(v)) == v
         assert np.float32(float(c_literal(v, "float")[:-1])) == np.float32(v)
     assert c_literal(math.inf) == "HUGE_VAL" and c_literal(math.inf, "float") == "HUGE_VALF"
+
+
+def test_derived_system_primitive_translates(tmp_path, rng):
+    """A derived system's normal-form primitive: generated source, translated, equal."""
+    from nhcontrol.export.module import _generated_sources
+    from nhcontrol.registry import SYSTEMS
+    from nhcontrol.spec import resolve
+    from nhcontrol.systems.wmr import nf_coefficients
+    spec = resolve("circle", system="inertial_ddr", estimator="hgo")
+    model = SYSTEMS["inertial_ddr"].model()
+    prim = model.primitives()[nf_coefficients]
+    p = model.parameters().array
+    mod = CModule("double", sources=_generated_sources(spec))
+    text, n_in, n_out = _c_wrapper(mod, prim, (REAL, REAL, REAL, REAL, REAL, Arr(len(p))))
+    lib = _load(text, tmp_path, "derived")
+    for _ in range(100):
+        z = rng.uniform(-2, 2, 5)
+        want = np.array(prim(*z, p))
+        got = _call(lib, [*z, *p], n_out)
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+def test_cli_exports_and_refuses(tmp_path, capsys):
+    from nhcontrol.cli import main
+    out = tmp_path / "c"
+    assert main(["export", "c", "--controller", "bsmc", "--estimator", "sta", "--sample-time",
+                 "0.001", "--float", "--sequence", "0", "--out", str(out)]) == 0
+    assert "typedef float nhc_real;" in (out / "nhcontrol_ctrl.h").read_text()
+    gains = tmp_path / "gains.json"
+    gains.write_text('{"k1": 0.0}')
+    for argv in (["--estimator", "ekf"], ["--sample-time", "0.05"], ["--gains", str(gains)],
+                 ["--gains", str(tmp_path / "missing.json")]):
+        bad = tmp_path / "bad"
+        assert main(["export", "c", *argv, "--out", str(bad)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("nhcontrol export: error:") and "\n" not in err
+        assert not bad.exists()
