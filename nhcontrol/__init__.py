@@ -7,7 +7,8 @@ Sensors 2024, 24, 3616.
 The flat API is the modules' ``__all__``, as python-control's:
 
 * :func:`simulate`, :func:`build`, :func:`resolve` and :class:`LoopSpec`
-  (one loop), :func:`montecarlo`, :func:`analyze`;
+  (one loop), :func:`montecarlo`, :func:`analyze`, :func:`export_c` (the C99
+  export of the digital controller and observer);
 * the block factories (:mod:`nhcontrol.blocks`) and their gains;
 * the registries (:data:`CONTROLLERS`, :data:`ESTIMATORS`,
   :data:`REFERENCES`, :data:`SYSTEMS`, :data:`ACTUATORS`) and
@@ -52,10 +53,11 @@ _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),
          **dict.fromkeys(("register_controller", "register_estimator", "register_reference",
                           "register_system"), "plugins"),
          **dict.fromkeys(("montecarlo", "MonteCarloResult"), "montecarlo"),
-         **dict.fromkeys(("AnalysisConfig", "analyze"), "analysis")}
+         **dict.fromkeys(("AnalysisConfig", "analyze"), "analysis"),
+         "export_c": "export"}
 #: Submodules reachable as attributes before their import (``nhcontrol.io``).
 _SUBMODULES = ("analysis", "animation", "blocks", "checks", "cli", "commands", "exceptions",
-               "fast", "io",
+               "export", "fast", "io",
                "kernel", "loop", "metrics", "outcomes", "paper", "plotting", "plugins",
                "registry", "response", "robots", "run", "sampled", "scenarios", "spec", "systems")
 
@@ -66,7 +68,7 @@ __all__ = [*_exceptions, "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "
            "LoopSetup", "build",
            "run_loop", "simulate", "register_controller", "register_estimator",
            "register_reference", "register_system", "montecarlo", "MonteCarloResult",
-           "AnalysisConfig", "analyze"]
+           "AnalysisConfig", "analyze", "export_c"]
 
 
 def __getattr__(name):

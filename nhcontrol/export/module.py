@@ -569,48 +569,56 @@ def export_c(controller: str = "bsmc", estimator: str = "hgo", sample_time: floa
              sequence_seconds: float = 1.0) -> CExport:
     """Export the digital controller and observer as a dependency-free C99 module.
 
+    The C is translated from the kernels of the loop's estimator (its discrete form),
+    controller and computation delay, in the order of the Python sampled-data loop's
+    sample, with their kernel vectors (gains, nominal model, Ts, the discrete form's
+    coefficients, the torque bound) as constants (``docs/export.md``).
+
     Parameters
     ----------
-    controller : {"bsmc", "backstepping"}
-    estimator : {"hgo", "ehgo", "sta"}
+    controller : str
+        ``"bsmc"`` (default) or ``"backstepping"``.
+    estimator : str
+        ``"hgo"`` (default), ``"ehgo"`` or ``"sta"``.
     sample_time : float
-        Ts [s]; below the largest stable sample time of the discretization
-        (:func:`max_stable_sample_time`).
+        Ts [s]; it must be below the largest stable sample time of the
+        discretization that the linear analysis gives
+        (``nhcontrol.analysis.digital.max_sample_time``).
     discretization : str, optional
-        The estimator's discrete form (default its recommended one: ``zoh`` for the
-        HGOs, ``implicit`` for the super-twisting observer).
+        The estimator's discrete form (default its recommended one: ``"zoh"`` for
+        the HGOs, ``"implicit"`` for the super-twisting observer).
     gains : dict, gains object or path, optional
         The controller's gains by name, or ``{"controller": {...}, "estimator":
         {...}}``, or a JSON file of either.
     robot : str, optional
-        A robot preset (:mod:`nhcontrol.robots`): its parameters, gains, torque
-        bound and motors (whose voltage law is exported as ``nhc_drive``).
+        A robot preset (``nhcontrol.robots``): its parameters, gains, torque bound
+        and motors, whose voltage law is exported as ``nhc_drive``.
     system : str, optional
         A registered system of the class (default ``"wmr"``).
-    precision : {"double", "float"}
-        What ``nhc_real`` is.
+    precision : str
+        What ``nhc_real`` is: ``"double"`` (default) or ``"float"``.
     out : path, optional
-        Write the module there as a result set (:mod:`nhcontrol.io`; a re-export
-        replaces it whole). None: in memory only.
+        Write the module there as one result set (a re-export replaces it whole);
+        None: in memory only.
     reference : str
-        The reference whose functions of t are exported (``nhc_reference``) and whose
+        The reference exported as ``nhc_reference`` (a function of t), and whose
         gain set applies (``"posture"``: the posture gains).
     delay : float, optional
         The computation delay [s], a whole number of samples.
     sequence_seconds : float
         Length of the stored measurement sequence ``sequence.csv`` that ``main.c``
-        replays (a run of the Python sampled-data loop; 0: none).
+        replays (a run of the Python sampled-data loop); 0: none.
 
     Returns
     -------
     CExport
-        The module's texts and settings.
+        The module's texts (``header``, ``source``), its spec and settings (``info``).
 
     Raises
     ------
     ExportError
-        Unsupported settings, a sample time beyond the stable one, gains that
-        fail the checks; nothing is written.
+        Unsupported settings, a sample time beyond the stable one, gains that fail
+        the Hurwitz check or the conditions C1 to C3 (one line; nothing is written).
 
     Examples
     --------
