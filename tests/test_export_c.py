@@ -27,6 +27,7 @@ from nhcontrol.export.pil import (
     Firmware,
     closed_loop,
     compile_shared,
+    float_deviation,
     python_commands,
 )
 from nhcontrol.simulate import build
@@ -211,10 +212,12 @@ CASES = {
     "circle-backstepping": dict(controller="backstepping"),
     "burger-motors-delay": dict(robot="turtlebot3_burger", delay=1e-3),
     "derived-inertial": dict(system="inertial_ddr"),
+    "circle-hgo-rk4": dict(discretization="rk4"),
 }
-#: The derived system's kernels compile in memory in every process (half a minute):
-#: its closed loop runs in the slow set, its model primitive's translation by default.
-SLOW_CASES = ("derived-inertial",)
+#: In the slow set: each case compiles its own sampled loop once (a quarter of a minute
+#: on a fresh cache), and the derived system's kernels compile in memory in every process
+#: (its model primitive's translation is tested by default).
+SLOW_CASES = ("circle-ehgo", "circle-backstepping", "derived-inertial", "circle-hgo-rk4")
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES
@@ -228,20 +231,39 @@ def test_pil_double_matches_python_loop(tmp_path_factory, case):
     np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
 
 
-def test_pil_float_within_stated_tolerance(tmp_path_factory):
-    c, p, mod = _pil(tmp_path_factory, 1.0, precision="float")
-    err = np.max(np.abs(c["tau"] - p["tau"])) / mod.info["tau_max"]
-    assert err < FLOAT_TOLERANCE
-    assert err > 0  # a float build is not the double one
+def _float_ok(c, p, mod):
+    dev = float_deviation(c["tau"], p["tau"], mod.info["tau_max"])
+    assert dev["max"] < FLOAT_TOLERANCE, dev
+    assert dev["beyond"] <= 0.01 * dev["samples"], dev  # a switch moved: rare
+    assert dev["raw"] > 0  # a float build is not the double one
+    return dev
+
+
+@pytest.mark.parametrize("case", ["circle-hgo", "posture-hgo"])
+def test_pil_float_within_stated_tolerance(tmp_path_factory, case):
+    c, p, mod = _pil(tmp_path_factory, 1.0, precision="float", **CASES[case])
+    _float_ok(c, p, mod)
+
+
+def test_float_deviation_sets_switches_apart():
+    want = np.zeros((50, 2))
+    want[:20, 0], want[20:, 0] = -40.0, 40.0  # the loop switches bounds at sample 20
+    tau = want.copy()
+    tau[19, 0] = 40.0  # the float build one sample earlier
+    tau[40, 1] = 0.1
+    dev = float_deviation(tau, want, 40.0)
+    assert dev["raw"] == 2.0 and dev["max"] == pytest.approx(0.1 / 40)
+    assert dev["switches"] == 5 and dev["beyond"] == 1  # samples 17..21 set apart
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", ["circle-hgo", "posture-hgo", "burger-motors-delay"])
+@pytest.mark.parametrize("case", ["circle-hgo", "posture-hgo", "burger-motors-delay",
+                                  "circle-ehgo", "circle-sta", "circle-backstepping"])
 def test_pil_ten_seconds(tmp_path_factory, case):
     c, p, mod = _pil(tmp_path_factory, 10.0, **CASES[case])
     np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
     cf, pf, _ = _pil(tmp_path_factory, 10.0, precision="float", **CASES[case])
-    assert np.max(np.abs(cf["tau"] - pf["tau"])) / mod.info["tau_max"] < FLOAT_TOLERANCE
+    _float_ok(cf, pf, mod)
 
 
 def test_status_flags_follow_the_controller(tmp_path_factory):

@@ -400,7 +400,10 @@ def build_module(spec, precision: str = "double") -> CExport:
 def _generated_sources(spec) -> dict:
     """Sources of the kernels made by ``exec`` (a derived system's terms, the explicit
     steppers), regenerated from the same generators."""
+    from ..blocks.estimators import discrete
     out = {}
+    for (_rhs, nstates, nparams, ninputs, method), fn in discrete._STEPPERS.items():
+        out[fn.py_func] = discrete._stepper_source(nstates, nparams, ninputs, method)
     model = spec.model
     if model is not None and hasattr(model, "compiled") and hasattr(model, "_terms_exprs"):
         from ..systems.derived import generate_source

@@ -24,7 +24,7 @@ from ..blocks.compiled import kernel_vector
 from .module import FIRMWARE_BLOCKS
 
 __all__ = ["CFLAGS", "FLOAT_FLAGS", "FLOAT_TOLERANCE", "compile_shared", "Firmware", "closed_loop",
-           "python_commands", "compiler"]
+           "python_commands", "compiler", "float_deviation"]
 
 #: The flags of the processor-in-the-loop builds (the issue's).
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
@@ -271,6 +271,39 @@ def _voltage_rhs(volts, p):
             out[j] = (volts[j] - p[0] * x[j] - emf) / p[1]
         return out
     return rhs
+
+
+def float_deviation(tau, want, bound: float, tolerance: float = FLOAT_TOLERANCE) -> dict:
+    """How far a float build's commands ``tau`` are from the double loop's ``want``.
+
+    Where a loop's command switches from one torque bound towards the other within a
+    sample (|τ_k − τ_(k−1)| > ``bound``: the sliding term's or the backstepping
+    damping's bang-bang, in the peaking transient), a rounding can move the switch by a
+    sample, and the two commands then differ by up to twice the bound at that sample.
+    Those samples, and their neighbours, are set apart.
+
+    Returns
+    -------
+    dict
+        ``max`` (max |Δτ| / bound over the other samples), ``raw`` (over all samples),
+        ``switches`` (the samples set apart), ``beyond`` (the samples whose |Δτ| /
+        bound exceeds ``tolerance``: all among those set apart when ``max`` is within
+        it) and ``samples``.
+    """
+    tau, want = np.asarray(tau, float), np.asarray(want, float)
+    jump = np.zeros(len(want), bool)
+    for series in (tau, want):
+        big = np.any(np.abs(np.diff(series, axis=0)) > bound, axis=1)
+        jump[1:] |= big
+        jump[:-1] |= big
+    near = jump.copy()
+    near[1:] |= jump[:-1]
+    near[:-1] |= jump[1:]
+    dev = np.max(np.abs(tau - want), axis=1) / bound
+    keep = ~near
+    return {"max": float(dev[keep].max()) if keep.any() else 0.0, "raw": float(dev.max()),
+            "switches": int(near.sum()), "beyond": int(np.sum(dev > tolerance)),
+            "samples": len(dev)}
 
 
 def python_commands(setup, samples: int) -> dict:
