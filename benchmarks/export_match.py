@@ -30,6 +30,7 @@ from nhcontrol.export.pil import (
     Firmware,
     closed_loop,
     compile_shared,
+    float_deviation,
     python_commands,
 )
 from nhcontrol.simulate import build
@@ -52,7 +53,22 @@ def pil(folder: Path, precision: str, seconds: float, settings: dict) -> dict:
     c = closed_loop(fw, setup, n)
     p = python_commands(setup, n)
     err = float(np.max(np.abs(c["tau"] - p["tau"])))
-    return {"mod": mod, "err": err, "rel": err / mod.info["tau_max"]}
+    dev = float_deviation(c["tau"], p["tau"], mod.info["tau_max"])
+    late = float_deviation(c["tau"][int(0.6 * n):], p["tau"][int(0.6 * n):],
+                           mod.info["tau_max"])
+    return {"mod": mod, "err": err, "dev": dev, "late": late["max"], "py": p["tau"],
+            "setup": setup}
+
+
+def sensitivity(d: dict, seconds: float) -> float:
+    """max |Δτ| / bound (switches apart) of the Python loop itself when its start moves
+    by 1e-7 m: how far a perturbation of float's size takes the double loop."""
+    spec = d["setup"].spec
+    x0 = list(spec.x0)
+    x0[0] += 1e-7
+    n = len(d["py"])
+    moved = python_commands(build(spec.replace(x0=tuple(x0))), n)["tau"]
+    return float_deviation(moved, d["py"], d["mod"].info["tau_max"])["max"]
 
 
 def host_float(folder: Path) -> np.ndarray:
@@ -73,8 +89,11 @@ def main(seconds: float = 10.0) -> str:
             d = pil(Path(tmp) / "d", "double", seconds, settings)
             f = pil(Path(tmp) / "f", "float", seconds, settings)
             bound = d["mod"].info["tau_max"]
+            fd = f["dev"]
             rows.append(f"| {label} | {bound:g} | {d['err']:.3g} | {f['err']:.3g} | "
-                        f"{f['rel']:.2e} | {time.perf_counter() - start:.0f} |")
+                        f"{fd['max']:.2e} | {fd['switches']} | {fd['beyond']} | "
+                        f"{f['late']:.2e} | {sensitivity(d, seconds):.2e} | "
+                        f"{time.perf_counter() - start:.0f} |")
             if arm_ok:
                 folder = Path(tmp) / "f"
                 m4 = cortex_m4(folder)
@@ -82,11 +101,12 @@ def main(seconds: float = 10.0) -> str:
                 host = host_float(folder)
                 seq = np.loadtxt(folder / "sequence.csv", delimiter=",", skiprows=1)
                 o, im, st = m4["object"], m4["image"], m4["stack"]
+                replay = float_deviation(arm[:, 1:3], seq[:, 7:9], bound, 1.0)
                 arm_rows.append(
                     f"| {label} | {o['text']} | {o['data']} | {o['bss']} | {im['text']} / "
                     f"{im['data']} / {im['bss']} | {st['frame']} | {st['worst']} | "
                     f"{np.max(np.abs(arm[:, 1:3] - host[:, 1:3])):.3g} | "
-                    f"{np.max(np.abs(arm[:, 1:3] - seq[:, 7:9])):.3g} |")
+                    f"{replay['max']:.2e} |")
                 m4_command = m4["command"]
     text = [
         "# The C export: processor-in-the-loop match, ARM sizes and stack",
@@ -99,8 +119,17 @@ def main(seconds: float = 10.0) -> str:
         "max |Δτ| [N m] against the Python sampled-data loop's commands on the same samples "
         f"(float: stated tolerance {FLOAT_TOLERANCE:g} of the bound).",
         "",
-        "| case | τ bound [N m] | double max Δτ | float max Δτ | float / bound | s |",
-        "|---|---|---|---|---|---|", *rows, ""]
+        "| case | τ bound [N m] | double max Δτ | float max Δτ | float max Δτ / bound, "
+        "switches set apart | samples set apart | samples beyond the tolerance | "
+        "float, last 40 % | double loop, start + 1e-7 m | s |",
+        "|---|---|---|---|---|---|---|---|---|---|", *rows, "",
+        "A sample is set apart where either loop's command jumps by more than the bound "
+        "within a sample (a switch between the bounds, in the transient), with its "
+        "neighbours: a rounding may move such a switch by one sample "
+        "(`nhcontrol.export.pil.float_deviation`). The last two columns: the float "
+        "build over the last 40 % of the run, and how far the double Python loop's own "
+        "commands move when its start moves by 1e-7 m (a perturbation of float's size; "
+        "switches set apart, relative to the bound).", ""]
     if arm_rows:
         text += [
             "Float module on a Cortex-M4F (`" + m4_command + "`): `arm-none-eabi-size` of "
@@ -108,11 +137,13 @@ def main(seconds: float = 10.0) -> str:
             "text / data / bss; the stack of `nhc_step` [bytes] (its frame, and the "
             "deepest chain of the module's functions, without libm's). The example "
             "(`arm-linux-gnueabihf-gcc -static`, run under `qemu-arm`) on the stored 2 s "
-            "sequence: max |Δτ| [N m] against the host float build and against the Python "
-            "loop.",
+            "sequence: max |Δτ| [N m] against the host float build, and max |Δτ| / bound "
+            "against the Python loop's commands, switches set apart (a replay: the "
+            "observer is told its own float commands while the measurements came from the "
+            "double ones, so it drifts more than in the closed loop).",
             "",
             "| case | text | data | bss | image | nhc_step frame | worst stack | "
-            "qemu vs host float | qemu vs Python |",
+            "qemu vs host float | replay vs Python / bound |",
             "|---|---|---|---|---|---|---|---|---|", *arm_rows, ""]
     else:
         text += ["(ARM tools missing: no cross builds.)", ""]

@@ -231,8 +231,16 @@ def test_pil_double_matches_python_loop(tmp_path_factory, case):
     np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
 
 
-def _float_ok(c, p, mod):
-    dev = float_deviation(c["tau"], p["tau"], mod.info["tau_max"])
+#: From where (a fraction of the run) the float build of the backstepping controller is
+#: compared: its transient, where the torque switches between the bounds, is sensitive
+#: beyond float's precision: in double, moving the start by 1e-7 m moves its commands by
+#: 0.19 of the bound there, the BSMC's by 8e-6 (docs/export.md). After it, both agree.
+SETTLED = {"circle-backstepping": 0.6}
+
+
+def _float_ok(c, p, mod, case=None):
+    start = int(SETTLED.get(case, 0.0) * len(p["tau"]))
+    dev = float_deviation(c["tau"][start:], p["tau"][start:], mod.info["tau_max"])
     assert dev["max"] < FLOAT_TOLERANCE, dev
     assert dev["beyond"] <= 0.01 * dev["samples"], dev  # a switch moved: rare
     assert dev["raw"] > 0  # a float build is not the double one
@@ -263,7 +271,7 @@ def test_pil_ten_seconds(tmp_path_factory, case):
     c, p, mod = _pil(tmp_path_factory, 10.0, **CASES[case])
     np.testing.assert_allclose(c["tau"], p["tau"], rtol=0, atol=DOUBLE_TOLERANCE)
     cf, pf, _ = _pil(tmp_path_factory, 10.0, precision="float", **CASES[case])
-    _float_ok(cf, pf, mod)
+    _float_ok(cf, pf, mod, case)
 
 
 def test_status_flags_follow_the_controller(tmp_path_factory):
