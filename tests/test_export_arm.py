@@ -1,4 +1,5 @@
-"""Cross builds of the exported module: Cortex-M4F sizes and stack, ARM Linux under qemu.
+"""Cross builds of the exported module: Cortex-M4F sizes and stack, ARM Linux under qemu
+(the stored sequence, and the closed loop around the toolbox's plant).
 
 Each test skips, naming the missing tool, where a cross tool is absent (``.ci/run``
 installs them: gcc-arm-none-eabi, libnewlib-arm-none-eabi, gcc-arm-linux-gnueabihf,
@@ -14,8 +15,24 @@ import numpy as np
 import pytest
 
 from nhcontrol.export import export_c
-from nhcontrol.export.arm import arm_linux_example, cortex_m4, stack_usage, tools_missing
-from nhcontrol.export.pil import CFLAGS, FLOAT_FLAGS, FLOAT_TOLERANCE
+from nhcontrol.export.arm import (
+    ServedFirmware,
+    arm_linux_example,
+    cortex_m4,
+    stack_usage,
+    tools_missing,
+)
+from nhcontrol.export.pil import (
+    CFLAGS,
+    FLOAT_FLAGS,
+    FLOAT_TOLERANCE,
+    Firmware,
+    closed_loop,
+    compile_shared,
+    float_deviation,
+    python_commands,
+)
+from nhcontrol.simulate import build
 
 
 def _need(*tools):
@@ -80,3 +97,29 @@ def test_arm_linux_under_qemu_matches_host_float(float_module, tmp_path):
     bound = mod.info["tau_max"]
     assert np.max(np.abs(arm[:, 1:3] - host[:, 1:3])) / bound < FLOAT_TOLERANCE
     assert np.ptp(arm[:, 1]) > 0.1 * bound  # the commands of a real run
+
+
+@pytest.mark.parametrize("settings", [dict(), dict(robot="turtlebot3_burger", delay=1e-3)],
+                         ids=["circle-hgo", "burger-motors-delay"])
+def test_closed_loop_on_emulated_arm(tmp_path, settings):
+    """Processor in the loop on the emulated ARM: the example under ``qemu-arm --serve``
+    is the controller of the toolbox's plant, step by step; it commands what the host
+    float build commands (the motors driven by its voltages), within the tolerance of
+    the Python loop."""
+    _need("arm-linux-gnueabihf-gcc", "qemu-arm")
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not installed (the host build to compare with)")
+    mod = export_c(out=tmp_path / "m", precision="float", sequence_seconds=0, **settings)
+    setup = build(mod.spec.replace(t_final=1.0))
+    arm = ServedFirmware(tmp_path / "m", mod)
+    try:
+        a = closed_loop(arm, setup, 1000)
+    finally:
+        arm.close()
+    h = closed_loop(Firmware(compile_shared(tmp_path / "m", "float"), mod), setup, 1000)
+    bound = mod.info["tau_max"]
+    assert np.max(np.abs(a["tau"] - h["tau"])) / bound < FLOAT_TOLERANCE
+    if settings:
+        assert np.max(np.abs(a["volts"] - h["volts"])) < FLOAT_TOLERANCE * 11.1
+    dev = float_deviation(a["tau"], python_commands(setup, 1000)["tau"], bound)
+    assert dev["max"] < FLOAT_TOLERANCE and dev["beyond"] == 0

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from .pil import CFLAGS, FLOAT_FLAGS
 
-__all__ = ["M4_FLAGS", "cortex_m4", "arm_linux_example", "stack_usage", "tools_missing"]
+__all__ = ["M4_FLAGS", "cortex_m4", "arm_linux_example", "stack_usage", "tools_missing",
+           "ServedFirmware"]
 
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os")
 _WARN = tuple(f for f in CFLAGS if f != "-O2")
@@ -123,14 +124,85 @@ def cortex_m4(folder, work=None) -> dict:
             "command": " ".join(str(c) for c in cmd[:-4]) + " -c nhcontrol_ctrl.c"}
 
 
-def arm_linux_example(folder, sequence=None, work=None) -> str:
-    """``main.c`` built static for ARM Linux (hard float) and run under ``qemu-arm``;
-    its output (the commands on the sequence)."""
+def arm_linux_build(folder, work=None) -> Path:
+    """``main.c`` built static for ARM Linux (hard float) with the host build's flags."""
     folder = Path(folder)
     work = Path(work) if work is not None else folder / "armhf"
     work.mkdir(parents=True, exist_ok=True)
     exe = work / "nhc_example"
     _run(["arm-linux-gnueabihf-gcc", *CFLAGS, *FLOAT_FLAGS, "-static", folder / "main.c",
           folder / "nhcontrol_ctrl.c", "-o", exe, "-lm"])
-    seq = Path(sequence) if sequence is not None else folder / "sequence.csv"
+    return exe
+
+
+def arm_linux_example(folder, sequence=None, work=None) -> str:
+    """:func:`arm_linux_build`, run under ``qemu-arm`` on the stored sequence; its output
+    (the commands)."""
+    exe = arm_linux_build(folder, work)
+    seq = Path(sequence) if sequence is not None else Path(folder) / "sequence.csv"
     return _run(["qemu-arm", exe, seq]).stdout
+
+
+class _Status:
+    c1_margin = 0.0
+    saturated = 0
+
+
+class ServedFirmware:
+    """The example built for ARM Linux, run under ``qemu-arm --serve``, one step a line.
+
+    The interface of :class:`nhcontrol.export.pil.Firmware` (``init``, ``step``,
+    ``drive``, ``ctx.c1_margin``, ``ctx.saturated``), so
+    :func:`~nhcontrol.export.pil.closed_loop` closes the loop around the toolbox's plant
+    with the emulated ARM processor as the controller. The numbers travel as text of 17
+    digits (exact for both precisions).
+
+    Parameters
+    ----------
+    folder : path
+        An exported module (``main.c``, ``nhcontrol_ctrl.c``).
+    export : CExport
+        What it was generated from.
+    runner : sequence of str
+        The emulator's command (default ``("qemu-arm",)``); empty: run natively.
+    exe : path, optional
+        A built example (default: :func:`arm_linux_build`).
+    """
+
+    def __init__(self, folder, export, runner=("qemu-arm",), exe=None):
+        import ctypes
+        self.info = export.info
+        self.real = ctypes.c_float if self.info["precision"] == "float" else ctypes.c_double
+        exe = arm_linux_build(folder) if exe is None else exe
+        self.proc = subprocess.Popen([*runner, str(exe), "--serve"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, bufsize=1)
+        self.ctx = _Status()
+        self._volts = (0.0, 0.0)
+        self.speeds = (0.0, 0.0)
+
+    def _ask(self, line: str) -> str:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        reply = self.proc.stdout.readline()
+        if not reply:
+            raise RuntimeError("the served example stopped")
+        return reply
+
+    def init(self, pose_hat0):
+        self._ask("init " + " ".join(repr(float(v)) for v in pose_hat0))
+
+    def step(self, t, pose, fresh, ref):
+        values = [t, *pose, 1.0 if fresh else 0.0, *self.speeds, *ref]
+        out = self._ask("step " + " ".join(repr(float(v)) for v in values)).split()
+        tau = float(out[0]), float(out[1])
+        self._volts = float(out[2]), float(out[3])
+        self.ctx.c1_margin, self.ctx.saturated = float(out[4]), int(out[5])
+        return tau
+
+    def drive(self, tau, wheel_speed):
+        return self._volts
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)

@@ -208,6 +208,8 @@ def closed_loop(firmware: Firmware, setup, samples: int, drive: bool | None = No
                 U[i][j] = _value(src[b.u0 + j], Y)
             Y[b.y0:b.y0 + b.noutputs] = np.asarray(b.kernels.out(t, X[i], U[i], P[i]), float)
         pose = [Y[meas_cols[s]] for s in ("x_meas", "y_meas", "theta_meas")]
+        if act is not None and hasattr(firmware, "speeds"):  # a served firmware drives too
+            firmware.speeds = tuple(_value(src[layout[act].u0 + j], Y) for j in (2, 3))
         fresh = Y[meas_cols["meas_fresh"]] if "meas_fresh" in meas_cols else 1.0
         ref = [Y[meas_cols[s]] for s in firmware.info["reference"]]
         tau = firmware.step(real(t), pose, fresh > 0.5, ref)
