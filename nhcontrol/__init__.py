@@ -7,7 +7,7 @@ Sensors 2024, 24, 3616.
 The flat API is the modules' ``__all__``, as python-control's:
 
 * :func:`simulate`, :func:`build`, :func:`resolve` and :class:`LoopSpec`
-  (one loop), :func:`montecarlo`, :func:`analyze`;
+  (one loop), :func:`montecarlo`, :func:`analyze`, :func:`tune` (gain design);
 * the block factories (:mod:`nhcontrol.blocks`) and their gains;
 * the registries (:data:`CONTROLLERS`, :data:`ESTIMATORS`,
   :data:`REFERENCES`, :data:`SYSTEMS`, :data:`ACTUATORS`) and
@@ -52,12 +52,14 @@ _LAZY = {**dict.fromkeys(_BLOCKS, "blocks"),
          **dict.fromkeys(("register_controller", "register_estimator", "register_reference",
                           "register_system"), "plugins"),
          **dict.fromkeys(("montecarlo", "MonteCarloResult"), "montecarlo"),
+         **dict.fromkeys(("tune", "TuneResult"), "tuning"),
          **dict.fromkeys(("AnalysisConfig", "analyze"), "analysis")}
 #: Submodules reachable as attributes before their import (``nhcontrol.io``).
 _SUBMODULES = ("analysis", "animation", "blocks", "checks", "cli", "commands", "exceptions",
                "fast", "io",
                "kernel", "loop", "metrics", "outcomes", "paper", "plotting", "plugins",
-               "registry", "response", "robots", "run", "sampled", "scenarios", "spec", "systems")
+               "registry", "response", "robots", "run", "sampled", "scenarios", "spec", "systems",
+               "tuning")
 
 __all__ = [*_exceptions, "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "ACTUATORS",
            "Robot", "robot",
@@ -66,7 +68,7 @@ __all__ = [*_exceptions, "CONTROLLERS", "ESTIMATORS", "REFERENCES", "SYSTEMS", "
            "LoopSetup", "build",
            "run_loop", "simulate", "register_controller", "register_estimator",
            "register_reference", "register_system", "montecarlo", "MonteCarloResult",
-           "AnalysisConfig", "analyze"]
+           "AnalysisConfig", "analyze", "tune", "TuneResult"]
 
 
 def __getattr__(name):

@@ -27,6 +27,7 @@ from .exceptions import PluginWarning, SimulationError
 COMMANDS = {"simulate": "simulate one closed-loop run",
             "montecarlo": "Monte Carlo robustness study (fast compiled path)",
             "analyze": "linearized HGO poles, closed-loop Hurwitz checks and margins",
+            "tune": "robust gain design: an Optuna study against Monte Carlo percentiles",
             "reproduce": "reproduce the paper's figures and tables",
             "plugins": "list the registered blocks, where each came from, and the plugins "
                        "that failed to load"}

@@ -17,9 +17,9 @@ from ..spec import LOOP_DEFAULTS
 
 __all__ = ["pose_deg", "finite_float", "positive_float", "positive_int", "torque_bound",
            "name_value",
-           "name_setting", "loop_settings", "gains_file", "MAX_GAINS_BYTES", "discretizations",
-           "float_list", "out_dir", "add_loop_options", "add_out_option", "given_options",
-           "SIGNED_OPTIONS"]
+           "name_setting", "loop_settings", "gains_file", "file_gains", "MAX_GAINS_BYTES",
+           "discretizations", "float_list", "out_dir", "add_loop_options", "add_out_option",
+           "given_options", "SIGNED_OPTIONS"]
 
 #: Options whose value may start with a minus sign (``--x0 -3,2,-60``).
 SIGNED_OPTIONS = ("--x0", "--xhat0", "--uncertainty")
@@ -127,10 +127,14 @@ MAX_GAINS_BYTES = 1 << 16
 
 
 def gains_file(text: str) -> dict:
-    """Read ``--gains FILE``: a JSON object of gains by name (the layout of ``summary.json``'s
-    ``settings.gains``), each a number, or null for "not given"; one-line errors.
+    """Read ``--gains FILE``: the controller's gains as a JSON object by name (the layout of
+    ``summary.json``'s ``settings.gains``), each a number, or null for "not given"; or a
+    tuning's ``best_gains.json``: ``{"gains": {...}, "estimator_gains": {...}, ...}`` (the
+    controller's and the estimator's gains, and what they were tuned for). One-line errors.
 
-    The names are the controller's, checked when the loop is resolved.
+    Returns the controller's gains; a tuning's file's estimator gains are under the key
+    :data:`ESTIMATOR_GAINS_KEY` and what it was tuned for under :data:`TUNED_FOR_KEY`. The
+    names are the blocks', checked when the loop is resolved.
     """
     import json
     import os
@@ -158,23 +162,58 @@ def gains_file(text: str) -> dict:
     if not isinstance(data, dict):
         raise bad(f"expected a JSON object of gains by name ({{\"k1\": 3.5, ...}}), got "
                   f"{type(data).__name__}")
+    if isinstance(data.get("gains"), dict):  # a tuning's best_gains.json
+        est = data.get("estimator_gains")
+        if est is not None and not isinstance(est, dict):
+            raise bad(f"estimator_gains must be an object of gains by name or null, got "
+                      f"{type(est).__name__}")
+        gains = _gain_values(data["gains"], bad)
+        if est is not None:
+            gains[ESTIMATOR_GAINS_KEY] = _gain_values(est, bad, "estimator gain")
+        gains[TUNED_FOR_KEY] = {k: data.get(k) for k in ("controller", "estimator")
+                                if isinstance(data.get(k), str)}
+        return gains
+    return _gain_values(data, bad)
+
+
+#: Keys of :func:`gains_file`'s result for a tuning's file (no gain has these names).
+ESTIMATOR_GAINS_KEY, TUNED_FOR_KEY = "<estimator_gains>", "<tuned_for>"
+
+
+def _gain_values(data: dict, bad, what: str = "gain") -> dict:
+    """The gains of a JSON object: numbers, or null (not given)."""
     for name, value in data.items():
         if value is not None and (isinstance(value, bool)
                                   or not isinstance(value, (int, float))):
-            raise bad(f"gain {name} must be a number, got {value!r}")
+            raise bad(f"{what} {name} must be a number, got {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
-            raise bad(f"gain {name} must be finite, got {value!r}")
-    return data
+            raise bad(f"{what} {name} must be finite, got {value!r}")
+    return dict(data)
+
+
+def file_gains(args: argparse.Namespace) -> tuple[dict | None, dict | None]:
+    """The controller's and the estimator's gains of ``--gains FILE`` and ``--gain``; a
+    tuning's file made for another controller or estimator is a one-line error."""
+    data = dict(args.gains or {})
+    est = data.pop(ESTIMATOR_GAINS_KEY, None)
+    tuned_for = data.pop(TUNED_FOR_KEY, {})
+    for what in ("controller", "estimator"):
+        want, have = tuned_for.get(what), getattr(args, what, None)
+        if want is not None and have is not None and want != have:
+            raise ValueError(f"--gains: the file holds gains tuned for the {want!r} {what}, "
+                             f"not {have!r}; give --{what} {want}")
+    return {**data, **dict(args.gain)} or None, est
 
 
 def loop_settings(args: argparse.Namespace) -> dict:
     """The loop options (:func:`add_loop_options`) as settings of :func:`nhcontrol.resolve`
     (None: not given; ``uncertainty`` is each command's own)."""
-    gains = {**(args.gains or {}), **dict(args.gain)} or None
+    gains, estimator_gains = file_gains(args)
     return dict(system=args.system, reference=args.reference, controller=args.controller,
                 estimator=args.estimator, disturbance=args.disturbance, t_final=args.t_final,
                 noise=args.noise, x0=args.x0, xhat0=args.xhat0, tau_max=args.tau_max,
-                eps=args.eps, gains=gains, actuator=args.actuator,
+                eps=args.eps, gains=gains, estimator_gains=estimator_gains,
+                actuator=args.actuator,
                 actuator_params=dict(args.actuator_params) or None, robot=args.robot,
                 sample_time=args.sample_time, delay=args.delay, pose_rate=args.pose_rate,
                 pose_latency=args.pose_latency, pose_dropout=args.pose_dropout,
@@ -272,7 +311,8 @@ def add_loop_options(p: argparse.ArgumentParser, estimator: str | None = None,
     p.add_argument("--gains", type=gains_file, default=None, metavar="FILE",
                    help="the controller's gains from a JSON object by name, the layout of "
                         "summary.json's settings.gains (e.g. {\"k1\": 3.5, \"tau_max\": 40}); "
-                        "the others keep the scenario's")
+                        "the others keep the scenario's; or a tuning's best_gains.json "
+                        "(nhcontrol tune): the controller's and the estimator's gains")
     p.add_argument("--gain", type=name_value, action="append", default=[], metavar="NAME=V",
                    help="one controller gain, e.g. k1=3.5 (over --gains); repeatable")
     p.add_argument("--actuator", default=None, choices=list(ACTUATORS),

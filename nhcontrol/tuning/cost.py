@@ -1,0 +1,255 @@
+"""A trial's Monte Carlo and its robust cost.
+
+A trial runs the loop with its gains on M draws. Draw i is the Monte Carlo
+draw of :mod:`nhcontrol.montecarlo`: ``SeedSequence(seed, spawn_key=(i,))``
+gives the true parameters (uniform within ±F of nominal) and the
+disturbance's phase, and the measurement noise is the sequence of the
+evaluation's noise seed. Every trial sees the same draws, so trials differ by
+their gains alone (common random numbers), and a draw's metrics are those
+``nhcontrol montecarlo`` gives for the same seed and settings.
+
+Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
+``min(5 s, t_final / 2)``, as ``montecarlo``), and with a DC motor its
+demand: the armature current the torque command asks, |τcmd| / (η N kt),
+and the voltage its steady state needs, R i + ke N ϖ (ϖ the wheel speed),
+whose peaks the constraints compare with i_max and V_max.
+
+The cost of a trial (:func:`robust_cost`)::
+
+    cost = P_q(error) + w_effort · P_q(effort_abs) + w_chattering · P_q(chattering)
+
+P_q the q-th percentile over the draws (numpy's linear interpolation),
+``error`` the error metric (default: ``final_position_error`` for posture,
+``max_position_error`` after the transient for tracking), ``effort_abs`` =
+∫ |τr| + |τl| dt [N·m·s], ``chattering`` the total variation of the torque
+command [N·m]; the weights are in m per N·m·s and m per N·m.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import Executor, ThreadPoolExecutor
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from ..checks import output_times, solver_options
+from ..exceptions import KernelError, ParameterError
+from ..fast import FastLoop, fast_loop
+from ..metrics import metrics
+from ..montecarlo import ChunkTask, _outcome, _tasks, _warm
+from ..outcomes import Outcome
+from ..run import RUN_DEFAULTS, run
+from ..simulate import build
+
+__all__ = ["Evaluation", "evaluate", "robust_cost", "OBJECTIVES", "MOTOR_COLUMNS",
+           "default_error", "transient_of"]
+
+#: The objectives of a multi-objective study and the metric each is the percentile of.
+OBJECTIVES = {"error": None, "effort": "effort_abs", "chattering": "chattering",
+              "peak_torque": "peak_torque"}
+#: Per-draw columns of a loop with a DC motor: peak current and voltage demand [A, V].
+MOTOR_COLUMNS = ("max_current_demand", "max_voltage_demand")
+
+
+def default_error(spec) -> str:
+    """The error metric of the cost: the final position error for posture, else the
+    largest position error after the transient."""
+    return "final_position_error" if spec.posture else "max_position_error"
+
+
+def transient_of(t_final: float) -> float:
+    """Start of the "after the transient" window [s], as ``nhcontrol montecarlo``'s."""
+    return min(5.0, t_final / 2)
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A chunk of draws and the motor constants (None: no DC motor); picklable."""
+
+    task: ChunkTask
+    motor: tuple | None
+
+
+def _motor_constants(spec) -> tuple | None:
+    if spec.actuator is None or spec.actuator.name != "dc_motor":
+        return None
+    p = spec.actuator_params
+    return (p["R"], p["ke"] * p["N"], p["eta"] * p["N"] * p["kt"], p["V_max"], p["i_max"])
+
+
+def _motor_demand(sig: dict, motor: tuple) -> dict:
+    R, emf, k, _, i_max = motor
+    out = {"max_current_demand": 0.0, "max_voltage_demand": 0.0}
+    for side in ("r", "l"):
+        i = sig[f"tau_{side}"] / k  # the current the command asks
+        speed = sig.get(f"omega_{side}", 0.0)
+        volts = np.abs(R * np.clip(i, -i_max, i_max) + emf * speed)  # the drive's V*
+        out["max_current_demand"] = max(out["max_current_demand"], float(np.abs(i).max()))
+        out["max_voltage_demand"] = max(out["max_voltage_demand"], float(volts.max()))
+    return out
+
+
+def _one(task: ChunkTask, motor, plant, phase, over) -> dict:
+    params = {**task.params, **dict(zip(task.override_names, over)), "dist_phase": phase}
+    rtol, atol, max_step, bound = task.tolerances
+    compiled = isinstance(task.base, FastLoop)
+    ran = run(task.base, task.timepts, method=None if compiled else "LSODA", rtol=rtol,
+              atol=atol, max_step=max_step, bound=bound, params=params, progress=False)
+    row = _outcome(ran.outcome, ran.t_stop, ran.nfev)
+    if not ran.ok:
+        row["cause"] = f"{ran.outcome.label} at t = {ran.t_stop:.4g} s"
+        return row
+    resp = SimpleNamespace(time=task.timepts, output_labels=ran.output_labels,
+                           outputs=ran.outputs)
+    row.update(metrics(resp, transient=task.transient))
+    if motor is not None:
+        row.update(_motor_demand(dict(zip(ran.output_labels, ran.outputs)), motor))
+    return row
+
+
+def run_tune_chunk(chunk: _Chunk) -> list[dict]:
+    """Run one chunk's draws (the unit an executor receives); a draw that raises is a row."""
+    rows = []
+    task = chunk.task
+    for plant, phase, over in zip(task.plants, task.phases, task.overrides):
+        try:
+            rows.append(_one(task, chunk.motor, plant, phase, over))
+        except Exception as exc:  # noqa: BLE001 - one draw's failure, kept as its row
+            what = getattr(exc, "outcome", None) or Outcome.EXCEPTION
+            rows.append(_outcome(what) | {"cause": f"{type(exc).__name__}: {exc}"})
+    return rows
+
+
+@dataclass
+class Evaluation:
+    """The draws of one set of gains.
+
+    Attributes
+    ----------
+    table : dict of str to array
+        Per draw: ``draw``, ``status`` (:class:`~nhcontrol.outcomes.Outcome`),
+        the metrics (NaN for a failed draw) and, with a DC motor,
+        :data:`MOTOR_COLUMNS`.
+    causes : list of str
+        Each failed draw's cause, ``"draw i: ..."``.
+    seconds : float
+        Wall time of the draws.
+    """
+
+    table: dict
+    causes: list
+    seconds: float
+
+    @property
+    def failed(self) -> int:
+        return int(np.count_nonzero(self.table["status"] != 0))
+
+    def percentile(self, column: str, q: float) -> float:
+        """The q-th percentile of ``column`` over the draws (NaN if any draw failed)."""
+        col = self.table[column]
+        return float(np.percentile(col, q)) if np.all(np.isfinite(col)) else math.nan
+
+    def max(self, column: str) -> float:
+        col = self.table[column]
+        return float(col.max()) if np.all(np.isfinite(col)) else math.nan
+
+
+def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor | None = None,
+             workers: int | None = None, transient: float | None = None) -> Evaluation:
+    """Run the loop ``spec`` on ``draws`` Monte Carlo draws; per-draw metrics.
+
+    Parameters
+    ----------
+    spec : LoopSpec
+        The loop (its gains); its ``seed`` is the noise seed, its own
+        uncertainty is replaced by each draw's parameters.
+    draws, seed, uncertainty
+        The draws: ``SeedSequence(seed, spawn_key=(i,))`` for i < draws,
+        within ±``uncertainty`` of nominal (as :func:`nhcontrol.montecarlo`).
+    executor : concurrent.futures.Executor, optional
+        Runs the chunks (threads, processes, dask's ``Client.get_executor()``);
+        default: here, in this thread, when ``workers`` is 1 or None, else a
+        thread pool made for the call.
+    transient : float, optional
+        Start of the "after transient" window [s] (default :func:`transient_of`).
+
+    Returns
+    -------
+    Evaluation
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> from nhcontrol.tuning import evaluate
+    >>> spec = nhcontrol.resolve("posture", t_final=2.0)
+    >>> ev = evaluate(spec, 3, seed=1, uncertainty=0.2)
+    >>> ev.failed, len(ev.table["final_position_error"])
+    (0, 3)
+    """
+    import time
+
+    dt = RUN_DEFAULTS["dt"]
+    timepts = output_times(spec.t_final, dt)
+    tol = solver_options(RUN_DEFAULTS["rtol"], RUN_DEFAULTS["atol"], RUN_DEFAULTS["max_step"],
+                         RUN_DEFAULTS["bound"], spec.t_final)
+    setup = build(spec)
+    try:
+        base = fast_loop(setup)
+    except KernelError:  # a block without kernels: python-control, on threads only
+        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
+            raise
+        base = setup
+    n_workers = int(workers or 1)
+    chunk_size = max(1, min(50, math.ceil(draws / (4 * n_workers))))
+    transient = transient_of(spec.t_final) if transient is None else transient
+    if not 0 <= transient < spec.t_final:
+        raise ParameterError(f"transient = {transient:g} s must lie in [0, t_final = "
+                             f"{spec.t_final:g} s)")
+    tasks = _tasks(base, spec, draws, seed, uncertainty, chunk_size, timepts, tol, transient,
+                   1)
+    motor = _motor_constants(spec)
+    start = time.perf_counter()
+    _warm(tasks[0])
+    chunks = [_Chunk(t, motor) for t in tasks]
+    if executor is None and n_workers > 1:
+        with ThreadPoolExecutor(max_workers=n_workers) as pool:
+            results = list(pool.map(run_tune_chunk, chunks))
+    elif executor is None:
+        results = [run_tune_chunk(c) for c in chunks]
+    else:
+        results = [f.result() for f in [executor.submit(run_tune_chunk, c) for c in chunks]]
+    seconds = time.perf_counter() - start
+    rows = [r for res in results for r in res]
+    names = list(dict.fromkeys(k for r in rows for k in r if k != "cause"))
+    table = {"draw": np.arange(draws, dtype=float)}
+    for name in names:
+        table[name] = np.array([r.get(name, np.nan) for r in rows], dtype=float)
+    causes = [f"draw {i}: {r['cause']}" for i, r in enumerate(rows) if "cause" in r]
+    return Evaluation(table, causes, seconds)
+
+
+def robust_cost(ev: Evaluation, error: str, q: float, weights: dict) -> dict:
+    """The cost terms of an evaluation (:mod:`nhcontrol.tuning.cost`).
+
+    Returns
+    -------
+    dict
+        ``error``, ``effort``, ``chattering``, ``peak_torque`` (each its
+        q-th percentile over the draws), ``max_peak_torque`` (the largest over
+        the draws) and ``cost`` = error + w_effort effort + w_chattering
+        chattering.
+    """
+    out = {"error": ev.percentile(error, q),
+           **{k: ev.percentile(col, q) for k, col in OBJECTIVES.items() if col is not None},
+           "max_peak_torque": ev.max("peak_torque")}
+    out["cost"] = (out["error"] + weights.get("effort", 0.0) * out["effort"]
+                   + weights.get("chattering", 0.0) * out["chattering"])
+    return out
+
+
+def cpu_workers(workers: int | None) -> int:
+    """``workers``, or the CPU count."""
+    return int(workers or os.cpu_count() or 1)
