@@ -44,7 +44,7 @@ import math
 import os
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -316,6 +316,24 @@ class TuneResult:
         The rows of ``trials.csv``, one per trial.
     pareto : list of dict or None
         With several objectives, the Pareto-optimal trials (``pareto.csv``).
+
+    See Also
+    --------
+    tune : makes one.
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> res = nhcontrol.tune("posture", trials=2, draws=2, t_final=2.0, workers=1,
+    ...                      space={"k1": (1.0, 5.0)}, progress=False)
+    >>> [row["state"] for row in res.trials]
+    ['COMPLETE', 'COMPLETE']
+    >>> res.trials[0]["baseline"], res.trials[0]["k1"]  # the first trial: the paper's gains
+    (1, 2.5)
+    >>> res.files()[:3]
+    ['best_gains.json', 'trials.csv', 'summary.json']
+
+    ``res.write(folder)`` writes the files there as one result set.
     """
 
     study: object
@@ -323,7 +341,6 @@ class TuneResult:
     best_gains: dict | None
     trials: list
     pareto: list | None = None
-    figures: dict = field(default_factory=dict, repr=False)
 
     def write(self, out) -> list[Path]:
         """Write the result set into ``out`` (:data:`TUNE_FILES`); returns the paths."""
