@@ -52,6 +52,7 @@ import numpy as np
 from ..checks import number, whole
 from ..checks import seed as check_seed
 from ..exceptions import ParameterError
+from ..io import _fault_point
 from .constraints import (
     CONSTRAINT_NAMES,
     Constraints,
@@ -738,8 +739,17 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
     optuna = _optuna()
 
     def objective(trial):
+        try:
+            return attempt(trial)
+        except KeyboardInterrupt:  # Optuna records the trial failed; say why
+            trial.set_user_attr("rejected_by", "interrupted")
+            trial.set_user_attr("reason", "interrupted (SIGINT)")
+            raise
+
+    def attempt(trial):
         t0 = time.perf_counter()
         trial.set_user_attr("worker", worker)
+        _fault_point("tune:trial")  # the tests' kill and interrupt, with a trial under way
         params = {b.name: trial.suggest_float(b.name, b.low, b.high, log=True)
                   for b in space.bounds}
         try:
@@ -756,10 +766,6 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
             trial.set_user_attr("reason", r.reason)
             trial.set_user_attr("seconds", time.perf_counter() - t0)
             raise optuna.TrialPruned(f"{r.name}: {r.reason}") from None
-        except KeyboardInterrupt:
-            trial.set_user_attr("rejected_by", "interrupted")
-            trial.set_user_attr("reason", "interrupted (SIGINT)")
-            raise
         trial.set_user_attr("seconds", time.perf_counter() - t0)
         if len(objectives) == 1:
             return terms["cost"]
