@@ -155,7 +155,8 @@ def _condition_name(message: str) -> str:
     return m.group(1) if m else "controller_check"
 
 
-def pre_check(spec_of, base, space, params, constraints: Constraints, analysable: bool):
+def pre_check(spec_of, base, space, params, constraints: Constraints, analysable: bool,
+              figures: dict | None = None):
     """The loop of a candidate, checked before its draws; raises :class:`Rejected`.
 
     Parameters
@@ -170,14 +171,18 @@ def pre_check(spec_of, base, space, params, constraints: Constraints, analysable
     constraints : Constraints
     analysable : bool
         The analysis applies to this loop (:func:`analysis_refusal_of`).
+    figures : dict, optional
+        Receives the analysis' figures as they are computed (``gain_margin``,
+        ``disk_margin``, ``delay_margin``, ``max_sample_time``), a rejected
+        candidate's too.
 
     Returns
     -------
     spec : LoopSpec
     checks : dict
-        The analysis' figures computed (``gain_margin``, ``disk_margin``,
-        ``delay_margin``, ``max_sample_time``).
+        The analysis' figures computed.
     """
+    figures = {} if figures is None else figures
     ctrl, est = space.gains(params)
     try:
         base.controller.coerce(replace(base.gains, **ctrl) if _is_dataclass(base.gains)
@@ -202,18 +207,17 @@ def pre_check(spec_of, base, space, params, constraints: Constraints, analysable
         if "condition C" in msg:
             raise Rejected(_condition_name(msg), msg) from None
         raise Rejected("invalid_loop", msg) from None
-    checks = {}
     want_ts = spec.sampled and constraints.sample_time_factor is not None
     if analysable and (constraints.margins or want_ts):
-        checks = _analysis_checks(spec, ctrl, est, constraints, want_ts)
-    return spec, checks
+        _analysis_checks(spec, ctrl, est, constraints, want_ts, figures)
+    return spec, figures
 
 
 def _is_dataclass(obj) -> bool:
     return is_dataclass(obj) and not isinstance(obj, type)
 
 
-def _analysis_checks(spec, ctrl, est, c: Constraints, want_ts: bool) -> dict:
+def _analysis_checks(spec, ctrl, est, c: Constraints, want_ts: bool, out: dict) -> dict:
     import numpy as np
 
     from ..analysis import AnalysisConfig
@@ -232,7 +236,6 @@ def _analysis_checks(spec, ctrl, est, c: Constraints, want_ts: bool) -> dict:
     if not section["hurwitz"]:
         raise Rejected("closed_loop_hurwitz", f"the linearized closed loop is not Hurwitz "
                        f"(max Re = {section['max_real']:.4g})")
-    out = {}
     omega = frequency_grid(400)
     rich = cfg.linearize_richardson
     if "gain_margin" in c.margins or "delay_margin" in c.margins:

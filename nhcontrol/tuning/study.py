@@ -752,10 +752,14 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
         _fault_point("tune:trial")  # the tests' kill and interrupt, with a trial under way
         params = {b.name: trial.suggest_float(b.name, b.low, b.high, log=True)
                   for b in space.bounds}
+        figures: dict = {}
         try:
-            spec, checks = pre_check(spec_of, base, space, params, constraints, analysable)
-            for k, v in checks.items():
-                trial.set_user_attr(k, v)
+            try:
+                spec, _ = pre_check(spec_of, base, space, params, constraints, analysable,
+                                    figures)
+            finally:
+                for k, v in figures.items():
+                    trial.set_user_attr(k, v if math.isfinite(v) else None)
             ev = evaluate(spec, draws, seed, uncertainty, pool)
             terms = robust_cost(ev, error, q, weights)
             for k, v in terms.items():
