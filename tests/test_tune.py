@@ -85,7 +85,8 @@ def test_a_small_study_end_to_end(tmp_path):
     assert best["gains"]["k1"] == s["best"]["params"]["k1"]
     assert best["gains"]["k3"] == 8.0  # not tuned: the baseline's
     assert best["estimator_gains"] is None and best["estimator"] == "state"
-    assert res.best_gains == best  # the file is what the API returns
+    assert best["gains"]["tau_max"] is None  # no bound (inf): null, "not given"
+    assert res.best_gains["gains"] == {**best["gains"], "tau_max": float("inf")}
     report = (out / "report.md").read_text()
     assert "| held-out (seed 1, 3) | best |" in report
 
@@ -111,6 +112,28 @@ def test_the_cost_is_the_percentile_of_a_montecarlo_run_on_the_same_draws(tmp_pa
     assert s["best"]["values"][0] == pytest.approx(err + 1e-5 * chat, rel=1e-12)
     ran = json.loads((mc / "summary.json").read_text())["settings"]
     assert ran["estimator_gains"]["eps1"] == s["best"]["params"]["eps"]
+
+
+def test_with_noise_each_draw_has_its_own_noise_seed():
+    """Draw i of a noisy loop is the draw of the same parameters and phase with the noise
+    seed draw_noise_seed(noise seed, i); with noise_per_draw=False every draw has the noise
+    seed's sequence, and the figures are montecarlo's."""
+    from nhcontrol.tuning import evaluate
+    from nhcontrol.tuning.cost import draw_noise_seed
+
+    spec = nhcontrol.resolve("posture", estimator="hgo", noise=1e-3, t_final=2.0,
+                             uncertainty=0.0, seed=4)
+    own = evaluate(spec, 3, seed=2, uncertainty=0.2)
+    shared = evaluate(spec, 3, seed=2, uncertainty=0.2, noise_per_draw=False)
+    assert not np.array_equal(own.table["chattering"], shared.table["chattering"])
+    for i in range(3):
+        alone = evaluate(spec.replace(seed=draw_noise_seed(4, i)), 3, seed=2, uncertainty=0.2,
+                         noise_per_draw=False)
+        assert own.table["chattering"][i] == alone.table["chattering"][i]
+    mc = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", seed=2, noise=1e-3, t_final=2.0,
+                              workers=1, progress=False)
+    zero = evaluate(spec.replace(seed=0), 3, seed=2, uncertainty=0.2, noise_per_draw=False)
+    assert np.array_equal(zero.table["final_position_error"], mc.table["final_position_error"])
 
 
 def test_best_gains_round_trip_through_simulate_and_montecarlo(tmp_path):
@@ -326,6 +349,7 @@ def test_a_second_run_completes_the_study_and_a_larger_n_adds(tmp_path):
     assert len(_rows(out / "trials.csv")) == 5
 
 
+@pytest.mark.slow
 def test_a_killed_study_resumes_to_n_losing_no_trial_and_as_if_never_killed(tmp_path):
     """SIGKILL while trial 3 runs, then the same command: the three finished trials are kept,
     the killed one is recorded failed (its worker is gone), the study reaches N, and its
@@ -368,6 +392,7 @@ def test_ctrl_c_loses_no_finished_trial(tmp_path):
     assert _rows(out / "trials.csv")[2]["rejected_by"] == "interrupted"
 
 
+@pytest.mark.slow
 def test_two_processes_share_one_sqlite_study(tmp_path):
     """Worker A stops itself (SIGSTOP) with its second trial under way; worker B starts on
     the same SQLite file; A continues once B has finished two trials, and both run side by

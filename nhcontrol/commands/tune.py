@@ -68,6 +68,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="root seed of the draws and the sampler (default 0)")
     g.add_argument("--noise-seed", type=int, default=0, metavar="S",
                    help="seed of the measurement noise of the tuning draws (default 0)")
+    g.add_argument("--same-noise", action="store_true",
+                   help="every draw sees the noise sequence of --noise-seed (as montecarlo); "
+                        "default: with --noise, each draw has its own noise seed")
     g.add_argument("--storage", default=None, metavar="URL",
                    help="Optuna storage, a database URL (default sqlite:///DIR/study.db; "
                         "e.g. postgresql://user@host/db for several machines)")
@@ -186,7 +189,8 @@ def run(args) -> int:
     executor, close = _executor(args)
     try:
         res = tune(**settings, **half_width, trials=args.trials, draws=args.draws,
-                   seed=args.seed, noise_seed=args.noise_seed, space=space, error=args.error,
+                   seed=args.seed, noise_seed=args.noise_seed,
+                   noise_per_draw=not args.same_noise, space=space, error=args.error,
                    percentile=args.percentile, weights=weights, objectives=args.objectives,
                    constraints=constraints, sampler=args.sampler, storage=args.storage,
                    study=args.study, out=args.out, holdout_seed=args.holdout_seed,

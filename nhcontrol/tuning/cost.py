@@ -3,10 +3,13 @@
 A trial runs the loop with its gains on M draws. Draw i is the Monte Carlo
 draw of :mod:`nhcontrol.montecarlo`: ``SeedSequence(seed, spawn_key=(i,))``
 gives the true parameters (uniform within ±F of nominal) and the
-disturbance's phase, and the measurement noise is the sequence of the
-evaluation's noise seed. Every trial sees the same draws, so trials differ by
-their gains alone (common random numbers), and a draw's metrics are those
-``nhcontrol montecarlo`` gives for the same seed and settings.
+disturbance's phase. Where the loop has a seeded signal (measurement noise,
+pose dropouts), draw i also has its own noise seed, :func:`draw_noise_seed`
+of the evaluation's noise seed and i (``noise_per_draw=False``: one sequence,
+the noise seed's, for every draw, as ``montecarlo``). Every trial sees the
+same draws, so trials differ by their gains alone (common random numbers),
+and without noise a draw's metrics are those ``nhcontrol montecarlo`` gives
+for the same seed and settings.
 
 Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
 ``min(5 s, t_final / 2)``, as ``montecarlo``), and with a DC motor its
@@ -39,19 +42,64 @@ from ..checks import output_times, solver_options
 from ..exceptions import KernelError, ParameterError
 from ..fast import FastLoop, fast_loop
 from ..metrics import metrics
-from ..montecarlo import ChunkTask, _outcome, _tasks, _warm
+from ..montecarlo import ChunkTask, _draw, _outcome, _warm
 from ..outcomes import Outcome
 from ..run import RUN_DEFAULTS, run
 from ..simulate import build
 
 __all__ = ["Evaluation", "evaluate", "robust_cost", "OBJECTIVES", "MOTOR_COLUMNS",
-           "default_error", "transient_of"]
+           "default_error", "transient_of", "draw_noise_seed"]
 
 #: The objectives of a multi-objective study and the metric each is the percentile of.
 OBJECTIVES = {"error": None, "effort": "effort_abs", "chattering": "chattering",
               "peak_torque": "peak_torque"}
 #: Per-draw columns of a loop with a DC motor: peak current and voltage demand [A, V].
 MOTOR_COLUMNS = ("max_current_demand", "max_voltage_demand")
+
+
+def draw_noise_seed(noise_seed: int, index: int) -> int:
+    """The noise seed of draw ``index``: ``SeedSequence((noise_seed, index))``'s first 32 bits.
+
+    Examples
+    --------
+    >>> from nhcontrol.tuning.cost import draw_noise_seed
+    >>> draw_noise_seed(0, 0) == draw_noise_seed(0, 0) != draw_noise_seed(0, 1)
+    True
+    """
+    return int(np.random.SeedSequence((int(noise_seed), int(index))).generate_state(1)[0])
+
+
+def _seeded(spec) -> bool:
+    """The loop has a signal its seed draws (measurement noise, pose dropouts)."""
+    return bool(spec.noise) or bool(spec.pose_dropout)
+
+
+def _draw_tasks(base, spec, indices, seed, uncertainty, chunk_size, timepts, tol,
+                transient) -> list[ChunkTask]:
+    """The chunks of the draws ``indices`` (:func:`nhcontrol.montecarlo`'s draws)."""
+    draws = [_draw(seed, int(i), uncertainty, spec.nominal) for i in indices]
+    plants = np.array([d[0].array for d in draws])
+    phases = np.array([d[1] for d in draws])
+    truth = [spec.truth_params(d[0]) for d in draws]
+    names = tuple(truth[0])
+    values = np.array([[t[k] for k in names] for t in truth])
+    parameter_names = tuple(spec.nominal.to_params(""))
+    idx = np.asarray(indices)
+    return [ChunkTask(base, idx[k:k + chunk_size], plants[k:k + chunk_size],
+                      phases[k:k + chunk_size], parameter_names, names,
+                      values[k:k + chunk_size], timepts, tol, transient, 1, {})
+            for k in range(0, len(idx), chunk_size)]
+
+
+def _base(spec, executor):
+    """The loop of ``spec`` compiled, or on python-control (threads only)."""
+    setup = build(spec)
+    try:
+        return fast_loop(setup)
+    except KernelError:  # a block without kernels: python-control, on threads only
+        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
+            raise
+        return setup
 
 
 def default_error(spec) -> str:
@@ -158,7 +206,8 @@ class Evaluation:
 
 
 def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor | None = None,
-             workers: int | None = None, transient: float | None = None) -> Evaluation:
+             workers: int | None = None, transient: float | None = None,
+             noise_per_draw: bool = True) -> Evaluation:
     """Run the loop ``spec`` on ``draws`` Monte Carlo draws; per-draw metrics.
 
     Parameters
@@ -175,6 +224,10 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         thread pool made for the call.
     transient : float, optional
         Start of the "after transient" window [s] (default :func:`transient_of`).
+    noise_per_draw : bool
+        With measurement noise or dropouts, draw i's noise seed is
+        :func:`draw_noise_seed` of ``spec.seed`` and i (default); False: every
+        draw sees the sequence of ``spec.seed``.
 
     Returns
     -------
@@ -195,21 +248,20 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
     timepts = output_times(spec.t_final, dt)
     tol = solver_options(RUN_DEFAULTS["rtol"], RUN_DEFAULTS["atol"], RUN_DEFAULTS["max_step"],
                          RUN_DEFAULTS["bound"], spec.t_final)
-    setup = build(spec)
-    try:
-        base = fast_loop(setup)
-    except KernelError:  # a block without kernels: python-control, on threads only
-        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
-            raise
-        base = setup
     n_workers = int(workers or 1)
     chunk_size = max(1, min(50, math.ceil(draws / (4 * n_workers))))
     transient = transient_of(spec.t_final) if transient is None else transient
     if not 0 <= transient < spec.t_final:
         raise ParameterError(f"transient = {transient:g} s must lie in [0, t_final = "
                              f"{spec.t_final:g} s)")
-    tasks = _tasks(base, spec, draws, seed, uncertainty, chunk_size, timepts, tol, transient,
-                   1)
+    if noise_per_draw and _seeded(spec):
+        groups = [(spec.replace(seed=draw_noise_seed(spec.seed, i)), [i]) for i in range(draws)]
+    else:
+        groups = [(spec, list(range(draws)))]
+    tasks = []
+    for s, indices in groups:
+        tasks += _draw_tasks(_base(s, executor), s, indices, seed, uncertainty, chunk_size,
+                             timepts, tol, transient)
     motor = _motor_constants(spec)
     start = time.perf_counter()
     _warm(tasks[0])

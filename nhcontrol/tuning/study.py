@@ -38,6 +38,7 @@ The study, its storage and its record:
 from __future__ import annotations
 
 import csv
+import functools
 import io as _io
 import json
 import math
@@ -479,7 +480,8 @@ def _check_objectives(objectives) -> list[str]:
 
 def tune(reference=None, *, system=None, controller=None, estimator=None, robot=None,
          trials: int = 50, draws: int = 20, seed: int = 0, uncertainty: float = 0.2,
-         noise_seed: int = 0, space=None, error: str | None = None, percentile: float = 95.0,
+         noise_seed: int = 0, noise_per_draw: bool = True, space=None,
+         error: str | None = None, percentile: float = 95.0,
          weights: dict | None = None, objectives=("error",), constraints=None,
          sampler: str = "tpe", storage: str | None = None, study: str = "nhcontrol-tune",
          out=None, holdout_seed: int | None = None, holdout_draws: int | None = None,
@@ -512,6 +514,11 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
         Half-width F of the draws' parameters, in [0, 1).
     noise_seed : int
         Seed of the measurement noise of the tuning draws.
+    noise_per_draw : bool
+        With measurement noise (or pose dropouts), each draw has its own noise
+        seed (:func:`~nhcontrol.tuning.cost.draw_noise_seed` of ``noise_seed``
+        and its index; the default); False: every draw sees ``noise_seed``'s
+        sequence, as :func:`nhcontrol.montecarlo`.
     space : mapping or iterable, optional
         The gains to tune and their bounds (:func:`~nhcontrol.tuning.search_space`):
         ``{"k1": (0.5, 10.0), "eps": None}``; default the entry's defaults.
@@ -662,7 +669,8 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
                 raise ParameterError(f"cannot make the output directory {str(out)!r}: "
                                      f"{exc.strerror}") from None
     record = _jsonable(_record(base, space, locals_record=dict(
-        trials=trials, draws=draws, seed=seed, noise_seed=noise_seed, uncertainty=uncertainty,
+        trials=trials, draws=draws, seed=seed, noise_seed=noise_seed,
+        noise_per_draw=bool(noise_per_draw), uncertainty=uncertainty,
         error=error, percentile=percentile, weights=weights, objectives=objectives,
         constraints=constraints.record(), sampler=kind)))
     storage_obj = open_storage(url)
@@ -686,18 +694,19 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
         if executor is None and cpu_workers(workers) > 1:
             from concurrent.futures import ThreadPoolExecutor
             own_pool = ThreadPoolExecutor(max_workers=cpu_workers(workers))
-        pool = executor or own_pool
+        draws_of = functools.partial(evaluate, executor=executor or own_pool,
+                                     noise_per_draw=noise_per_draw)
         try:
-            limits, baseline_eval = _limits(constraints, base, draws, seed, uncertainty, pool,
-                                            error, percentile, weights)
+            limits, baseline_eval = _limits(constraints, base, draws, seed, uncertainty,
+                                            draws_of, error, percentile, weights)
             objective = _objective(spec_of, base, space, constraints, refusal is None, draws,
-                                   seed, uncertainty, pool, error, percentile, weights,
+                                   seed, uncertainty, draws_of, error, percentile, weights,
                                    objectives, limits, worker)
             _optimize(the_study, objective, trials, progress, len(objectives) > 1)
             result = _result(the_study, base, space, spec_of, objectives, error, percentile,
                              weights, draws, seed, noise_seed, holdout_seed, holdout_draws,
-                             uncertainty, pool, constraints, refusal, record, url, study.strip(),
-                             kind, trials, baseline_eval, command, start)
+                             uncertainty, draws_of, constraints, refusal, record, url,
+                             study.strip(), kind, trials, baseline_eval, command, start)
         finally:
             if own_pool is not None:
                 own_pool.shutdown(cancel_futures=True)
@@ -716,12 +725,12 @@ def _record(base, space: SearchSpace, locals_record: dict) -> dict:
             "space": space.record()}
 
 
-def _limits(c: Constraints, base, draws, seed, uncertainty, pool, error, q, weights):
+def _limits(c: Constraints, base, draws, seed, uncertainty, draws_of, error, q, weights):
     """The thresholds as numbers, the baseline's where asked (its tuning draws)."""
     wanted = {"max_peak_torque": c.max_peak_torque, "max_chattering": c.max_chattering}
     baseline = None
     if "baseline" in wanted.values():
-        ev = evaluate(base, draws, seed, uncertainty, pool)
+        ev = draws_of(base, draws, seed, uncertainty)
         if ev.failed:
             raise ParameterError(f"a 'baseline' threshold needs the baseline's draws, and "
                                  f"{ev.failed} of them failed ({ev.causes[0]})")
@@ -734,7 +743,7 @@ def _limits(c: Constraints, base, draws, seed, uncertainty, pool, error, q, weig
     return limits, baseline
 
 
-def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncertainty, pool,
+def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncertainty, draws_of,
                error, q, weights, objectives, limits, worker):
     optuna = _optuna()
 
@@ -760,7 +769,7 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
             finally:
                 for k, v in figures.items():
                     trial.set_user_attr(k, v if math.isfinite(v) else None)
-            ev = evaluate(spec, draws, seed, uncertainty, pool)
+            ev = draws_of(spec, draws, seed, uncertainty)
             terms = robust_cost(ev, error, q, weights)
             for k, v in terms.items():
                 trial.set_user_attr(k, v if math.isfinite(v) else None)
@@ -822,8 +831,9 @@ def _optimize(study, objective, target: int, progress, multi: bool) -> None:
 
 
 def _result(study, base, space, spec_of, objectives, error, q, weights, draws, seed,
-            noise_seed, holdout_seed, holdout_draws, uncertainty, pool, constraints, refusal,
-            record, url, name, kind, target, baseline_eval, command, start) -> TuneResult:
+            noise_seed, holdout_seed, holdout_draws, uncertainty, draws_of, constraints,
+            refusal, record, url, name, kind, target, baseline_eval, command,
+            start) -> TuneResult:
     rows = _trial_rows(study, space.names, objectives)
     states = [r["state"] for r in rows]
     rejections: dict = {}
@@ -869,7 +879,7 @@ def _result(study, base, space, spec_of, objectives, error, q, weights, draws, s
                            "estimator_gains": est}
         summary["evaluation"] = _validation(base, spec_of, ctrl, est, error, q, weights, draws,
                                             seed, noise_seed, holdout_seed, holdout_draws,
-                                            uncertainty, pool, baseline_eval)
+                                            uncertainty, draws_of, baseline_eval)
         s = base.settings()
         best_gains = {"gains": ctrl, "estimator_gains": est, "controller": s["controller"],
                       "estimator": s["estimator"], "system": s["system"],
@@ -891,7 +901,7 @@ def _mean(values) -> float | None:
 
 
 def _validation(base, spec_of, ctrl, est, error, q, weights, draws, seed, noise_seed,
-                holdout_seed, holdout_draws, uncertainty, pool, baseline_eval) -> dict:
+                holdout_seed, holdout_draws, uncertainty, draws_of, baseline_eval) -> dict:
     """The best and the baseline gains on the tuning draws and on held-out draws."""
     out = {}
     for where, s, n, noise in (("tuning", seed, draws, noise_seed),
@@ -903,7 +913,7 @@ def _validation(base, spec_of, ctrl, est, error, q, weights, draws, seed, noise_
             if where == "tuning" and who == "baseline" and baseline_eval is not None:
                 ev, terms = baseline_eval
             else:
-                ev = evaluate(spec, n, s, uncertainty, pool)
+                ev = draws_of(spec, n, s, uncertainty)
                 terms = robust_cost(ev, error, q, weights)
             sec[who] = _terms_record(ev, terms, error)
         out[where] = sec
