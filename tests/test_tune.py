@@ -334,6 +334,27 @@ def test_a_user_system_registered_in_this_file_is_tuned_end_to_end(tmp_path):
         SYSTEMS._entries.pop("heavy_test_robot", None)
 
 
+@pytest.mark.slow
+def test_the_draws_run_on_any_executor_with_the_same_costs():
+    """Threads, processes and a dask cluster run each trial's draws; the study is the same."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    kwargs = dict(trials=4, draws=4, t_final=2.0, progress=False, space={"k1": (1.0, 6.0)})
+    serial = nhcontrol.tune("posture", workers=1, **kwargs)
+    threads = nhcontrol.tune("posture", workers=2, **kwargs)
+    with ProcessPoolExecutor(2) as pool:
+        procs = nhcontrol.tune("posture", executor=pool, **kwargs)
+    costs = [r["cost"] for r in serial.trials]
+    assert [r["cost"] for r in threads.trials] == costs
+    assert [r["cost"] for r in procs.trials] == costs
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.Client(distributed.LocalCluster(n_workers=2, threads_per_worker=1,
+                                                     processes=True, dashboard_address=None)
+                            ) as client:
+        dask = nhcontrol.tune("posture", executor=client.get_executor(), **kwargs)
+    assert [r["cost"] for r in dask.trials] == costs
+
+
 # ------------------------------------------------------ storage, resume, workers
 
 def test_a_second_run_completes_the_study_and_a_larger_n_adds(tmp_path):
