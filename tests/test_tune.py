@@ -231,19 +231,29 @@ def test_a_peak_torque_bound_rejects_after_the_draws(tmp_path):
 
 
 def test_motor_limits_reject_commands_the_motors_cannot_follow():
-    """The Burger's motors: a candidate whose command asks more than i_max or V_max of a
-    wheel's motor is rejected, and the figures it records say by how much."""
-    res = nhcontrol.tune("posture", robot="turtlebot3_burger", trials=4, draws=2,
-                         t_final=2.0, workers=1, progress=False, space={"k1": (0.3, 3.0)},
-                         constraints={"sample_time_factor": None})
+    """The Burger's motors: a candidate whose command asks more current or voltage of a
+    wheel's motor than i_max, V_max at more than the allowed fraction of the samples is
+    rejected. Random search samples the same gains whatever the outcomes, so two studies
+    that differ by the allowance alone must reject exactly the trials over each."""
+    kwargs = dict(robot="turtlebot3_burger", trials=5, draws=2, t_final=2.0, workers=1,
+                  progress=False, sampler="random", space={"k1": (0.3, 3.0)})
+    strict = nhcontrol.tune("posture", **kwargs)
+    assert strict.summary["constraints"]["motor"] is True
     p = nhcontrol.resolve("posture", robot="turtlebot3_burger").actuator_params
-    assert res.summary["constraints"]["motor"] is True
-    for row in res.trials:
-        if row["state"] == "PRUNED":
-            assert row["rejected_by"] in ("motor_current", "motor_voltage", "draws_failed")
-            if row["rejected_by"] == "motor_voltage":
-                volts = float(row["reason"].split("asks ")[1].split(" V")[0])
-                assert volts > p["V_max"]
+    fractions = []
+    for row in strict.trials:
+        over = row["current_saturation"] > 0 or row["voltage_saturation"] > 0
+        assert (row["state"] == "PRUNED") == over, row
+        if row["rejected_by"] == "motor_voltage":
+            assert row["max_voltage_demand"] > p["V_max"]
+        if row["state"] == "COMPLETE":
+            assert row["max_current_demand"] <= p["i_max"] * (1 + 1e-9)
+        fractions.append(max(row["current_saturation"], row["voltage_saturation"]))
+    allowed = float(np.median(fractions))
+    loose = nhcontrol.tune("posture", constraints={"motor_saturation": allowed}, **kwargs)
+    for a, b, f in zip(strict.trials, loose.trials, fractions):
+        assert a["k1"] == b["k1"]
+        assert (b["state"] == "PRUNED") == (f > allowed), (b, f, allowed)
 
 
 def test_margins_asked_where_the_analysis_does_not_apply_are_one_line(capsys):

@@ -123,6 +123,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     k.add_argument("--no-motor-limits", dest="motor", action="store_false",
                    help="do not reject a candidate whose torque command asks more current "
                         "or voltage of the DC motors than their limits")
+    k.add_argument("--motor-saturation", type=finite_float, default=0.0, metavar="F",
+                   help="the largest fraction of a draw's samples (10 ms) at which a motor's "
+                        "current or voltage demand may exceed its limit, in [0, 1) "
+                        "(default 0: never)")
     e = p.add_argument_group("where the draws run")
     e.add_argument("--executor", default="threads", choices=["threads", "processes", "dask"],
                    help="runs each trial's draws: threads (default), processes, or dask "
@@ -184,7 +188,8 @@ def run(args) -> int:
                               min_delay_margin=args.min_delay_margin,
                               sample_time_factor=args.sample_time_factor,
                               max_peak_torque=args.max_peak_torque,
-                              max_chattering=args.max_chattering, motor=args.motor)
+                              max_chattering=args.max_chattering, motor=args.motor,
+                              motor_saturation=args.motor_saturation)
     half_width = {} if args.uncertainty is None else {"uncertainty": args.uncertainty}
     executor, close = _executor(args)
     try:

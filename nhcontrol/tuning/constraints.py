@@ -35,7 +35,8 @@ After the draws:
 ``motor_current``, ``motor_voltage``
     with a DC motor (``actuator="dc_motor"``, or a robot preset's motors): a
     draw whose torque command asks more current than i_max, or whose drive
-    asks more voltage than V_max (R i + ke N ϖ), at any instant.
+    asks more voltage than V_max (R i + ke N ϖ), for more than the fraction
+    ``motor_saturation`` of its output samples (default 0: at no sample).
 
 A candidate that violates one is rejected: its trial is pruned, with the
 constraint's name (user attribute ``rejected_by``) and the numbers
@@ -59,8 +60,7 @@ CONSTRAINT_NAMES = ("controller_gains", "observer_hurwitz", "invalid_loop", "C1"
                     "controller_check", "closed_loop_hurwitz", "gain_margin", "disk_margin",
                     "delay_margin", "sample_time", "draws_failed", "peak_torque", "chattering",
                     "motor_current", "motor_voltage")
-#: Relative slack of the motor limits (the drive's own clipping lands exactly on them).
-_SLACK = 1e-9
+_SLACK = 1e-9  # relative slack of the thresholds
 
 
 class Rejected(Exception):
@@ -93,6 +93,9 @@ class Constraints:
         Largest q-th percentile of the torque's total variation [N·m].
     motor : bool
         Check the DC motor's current and voltage limits (when the loop has one).
+    motor_saturation : float
+        The largest fraction of a draw's output samples at which a wheel's
+        demand may exceed a limit, in [0, 1) (default 0: never).
     """
 
     min_gain_margin: float | None = None
@@ -102,8 +105,13 @@ class Constraints:
     max_peak_torque: float | str | None = None
     max_chattering: float | str | None = None
     motor: bool = True
+    motor_saturation: float = 0.0
 
     def __post_init__(self):
+        v = self.motor_saturation
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+            raise ParameterError(f"constraint motor_saturation must be a fraction in [0, 1), "
+                                 f"got {v!r}")
         for name, ok, what in (("min_gain_margin", lambda v: v > 1, "a factor > 1"),
                                ("min_disk_margin", lambda v: v > 0, "> 0"),
                                ("min_delay_margin", lambda v: v > 0, "> 0 [s]"),
@@ -271,11 +279,13 @@ def _analysis_checks(spec, ctrl, est, c: Constraints, want_ts: bool, out: dict) 
     return out
 
 
-def post_check(ev, terms: dict, spec, limits: dict, motor: bool) -> None:
+def post_check(ev, terms: dict, spec, limits: dict, motor: bool,
+               motor_saturation: float = 0.0) -> None:
     """The constraints after the draws; raises :class:`Rejected`.
 
     ``limits``: ``max_peak_torque`` and ``max_chattering`` as numbers (None:
-    not checked), the baselines already put in.
+    not checked), the baselines already put in; ``motor_saturation``: the fraction
+    of the samples a motor's demand may exceed its limits.
     """
     if ev.failed:
         raise Rejected("draws_failed", f"{ev.failed} of {len(ev.table['draw'])} draws failed; "
@@ -289,11 +299,14 @@ def post_check(ev, terms: dict, spec, limits: dict, motor: bool) -> None:
         raise Rejected("chattering", f"chattering {terms['chattering']:.4g} N m > "
                        f"{chat:.4g} N m")
     if motor and "max_current_demand" in ev.table:
-        p = spec.actuator_params
-        cur, volt = ev.max("max_current_demand"), ev.max("max_voltage_demand")
-        if cur > p["i_max"] * (1 + _SLACK):
-            raise Rejected("motor_current", f"the torque command asks {cur:.4g} A > i_max = "
-                           f"{p['i_max']:g} A")
-        if volt > p["V_max"] * (1 + _SLACK):
-            raise Rejected("motor_voltage", f"the drive asks {volt:.4g} V > V_max = "
-                           f"{p['V_max']:g} V")
+        p, allowed = spec.actuator_params, motor_saturation
+        for name, col, peak, unit, limit, what in (
+                ("motor_current", "current_saturation", "max_current_demand", "A", "i_max",
+                 "the torque command asks"),
+                ("motor_voltage", "voltage_saturation", "max_voltage_demand", "V", "V_max",
+                 "the drive asks")):
+            frac = ev.max(col)
+            if frac > allowed:
+                raise Rejected(name, f"{what} up to {ev.max(peak):.4g} {unit} > {limit} = "
+                                     f"{p[limit]:g} {unit} at {100 * frac:.3g} % of the "
+                                     f"samples (allowed {100 * allowed:g} %)")

@@ -12,10 +12,11 @@ and without noise a draw's metrics are those ``nhcontrol montecarlo`` gives
 for the same seed and settings.
 
 Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
-``min(5 s, t_final / 2)``, as ``montecarlo``), and with a DC motor its
-demand: the armature current the torque command asks, |τcmd| / (η N kt),
-and the voltage its steady state needs, R i + ke N ϖ (ϖ the wheel speed),
-whose peaks the constraints compare with i_max and V_max.
+``min(5 s, t_final / 2)``, as ``montecarlo``, on its output grid of 10 ms),
+and with a DC motor its demand on the same grid: the armature current the
+torque command asks, |τcmd| / (η N kt), and the voltage the drive asks,
+R i + ke N ϖ (ϖ the wheel speed, i within i_max), their peaks and the
+fraction of the samples at which they exceed i_max and V_max.
 
 The cost of a trial (:func:`robust_cost`)::
 
@@ -53,8 +54,12 @@ __all__ = ["Evaluation", "evaluate", "robust_cost", "OBJECTIVES", "MOTOR_COLUMNS
 #: The objectives of a multi-objective study and the metric each is the percentile of.
 OBJECTIVES = {"error": None, "effort": "effort_abs", "chattering": "chattering",
               "peak_torque": "peak_torque"}
-#: Per-draw columns of a loop with a DC motor: peak current and voltage demand [A, V].
-MOTOR_COLUMNS = ("max_current_demand", "max_voltage_demand")
+#: Per-draw columns of a loop with a DC motor: peak current and voltage demand [A, V], and
+#: the fraction of the output samples at which a wheel's demand exceeds its limit [-].
+MOTOR_COLUMNS = ("max_current_demand", "max_voltage_demand", "current_saturation",
+                 "voltage_saturation")
+#: Relative slack of the motor limits (the drive's own clipping lands exactly on them).
+MOTOR_SLACK = 1e-9
 
 
 def draw_noise_seed(noise_seed: int, index: int) -> int:
@@ -129,14 +134,21 @@ def _motor_constants(spec) -> tuple | None:
 
 
 def _motor_demand(sig: dict, motor: tuple) -> dict:
-    R, emf, k, _, i_max = motor
-    out = {"max_current_demand": 0.0, "max_voltage_demand": 0.0}
+    """Peak current and voltage demand of the torque command, and the fraction of the
+    output samples at which a wheel's demand exceeds its limit."""
+    R, emf, k, v_max, i_max = motor
+    out = dict.fromkeys(MOTOR_COLUMNS, 0.0)
     for side in ("r", "l"):
         i = sig[f"tau_{side}"] / k  # the current the command asks
         speed = sig.get(f"omega_{side}", 0.0)
         volts = np.abs(R * np.clip(i, -i_max, i_max) + emf * speed)  # the drive's V*
-        out["max_current_demand"] = max(out["max_current_demand"], float(np.abs(i).max()))
-        out["max_voltage_demand"] = max(out["max_voltage_demand"], float(volts.max()))
+        over_i = np.abs(i) > i_max * (1 + MOTOR_SLACK)
+        over_v = volts > v_max * (1 + MOTOR_SLACK)
+        for name, value in (("max_current_demand", float(np.abs(i).max())),
+                            ("max_voltage_demand", float(volts.max())),
+                            ("current_saturation", float(over_i.mean())),
+                            ("voltage_saturation", float(over_v.mean()))):
+            out[name] = max(out[name], value)
     return out
 
 

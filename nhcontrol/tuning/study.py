@@ -62,7 +62,15 @@ from .constraints import (
     post_check,
     pre_check,
 )
-from .cost import OBJECTIVES, Evaluation, cpu_workers, default_error, evaluate, robust_cost
+from .cost import (
+    MOTOR_COLUMNS,
+    OBJECTIVES,
+    Evaluation,
+    cpu_workers,
+    default_error,
+    evaluate,
+    robust_cost,
+)
 from .space import SearchSpace, search_space
 
 __all__ = ["tune", "TuneResult", "TUNE_FILES", "ERROR_METRICS", "SAMPLERS", "open_storage",
@@ -381,7 +389,9 @@ def _csv(rows: list[dict]) -> str:
 
 def _trial_rows(study, names: list[str], objectives: list[str]) -> list[dict]:
     rows = []
-    for t in study.get_trials(deepcopy=False):
+    trials = study.get_trials(deepcopy=False)
+    motor = [c for c in MOTOR_COLUMNS if any(c in t.user_attrs for t in trials)]
+    for t in trials:
         ua = t.user_attrs
         row = {"number": t.number, "state": t.state.name}
         values = t.values if t.values is not None else [math.nan] * len(objectives)
@@ -389,7 +399,7 @@ def _trial_rows(study, names: list[str], objectives: list[str]) -> list[dict]:
             row["cost"] = float(values[0])
         else:
             row.update({o: float(v) for o, v in zip(objectives, values)})
-        for k in ("error", "effort", "chattering", "max_peak_torque"):
+        for k in ("error", "effort", "chattering", "max_peak_torque", *motor):
             row[k] = float(ua.get(k, math.nan)) if ua.get(k) is not None else math.nan
         row.update({n: float(t.params[n]) if n in t.params else math.nan for n in names})
         row["rejected_by"] = ua.get("rejected_by", "")
@@ -773,7 +783,12 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
             terms = robust_cost(ev, error, q, weights)
             for k, v in terms.items():
                 trial.set_user_attr(k, v if math.isfinite(v) else None)
-            post_check(ev, terms, spec, limits, constraints.motor)
+            for col in MOTOR_COLUMNS:  # the largest over the draws
+                if col in ev.table:
+                    v = ev.max(col)
+                    trial.set_user_attr(col, v if math.isfinite(v) else None)
+            post_check(ev, terms, spec, limits, constraints.motor,
+                       constraints.motor_saturation)
         except Rejected as r:
             trial.set_user_attr("rejected_by", r.name)
             trial.set_user_attr("reason", r.reason)
