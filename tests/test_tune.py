@@ -282,6 +282,26 @@ def test_the_sample_time_constraint_uses_the_analysis(tmp_path):
             assert ts >= 1.5e-3
 
 
+def test_a_trial_that_raises_is_recorded_failed_and_the_study_goes_on(monkeypatch):
+    from nhcontrol.tuning import study as st
+
+    real, calls = st.robust_cost, []
+
+    def flaky(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("a bug in trial 1")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(st, "robust_cost", flaky)
+    res = nhcontrol.tune("posture", trials=4, space={"k1": (1.0, 6.0)}, **QUICK_API)
+    states = [(r["state"], r["rejected_by"]) for r in res.trials]
+    assert states[1] == ("FAIL", "error") and "RuntimeError: a bug in trial 1" in \
+        res.trials[1]["reason"]
+    assert states.count(("COMPLETE", "")) == 3  # this run's budget: 4 trials, one failed
+    assert res.summary["trials"]["failed"] == 1 and res.summary["trials"]["finished"] == 3
+
+
 # ------------------------------------------------------------- multi-objective
 
 def test_error_against_chattering_gives_a_pareto_front(tmp_path):

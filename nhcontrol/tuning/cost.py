@@ -43,7 +43,7 @@ from ..checks import output_times, solver_options
 from ..exceptions import KernelError, ParameterError
 from ..fast import FastLoop, fast_loop
 from ..metrics import metrics
-from ..montecarlo import ChunkTask, _draw, _outcome, _warm
+from ..montecarlo import STATUS_COLUMNS, ChunkTask, _draw, _metric_names, _outcome, _warm
 from ..outcomes import Outcome
 from ..run import RUN_DEFAULTS, run
 from ..simulate import build
@@ -287,7 +287,10 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         results = [f.result() for f in [executor.submit(run_tune_chunk, c) for c in chunks]]
     seconds = time.perf_counter() - start
     rows = [r for res in results for r in res]
-    names = list(dict.fromkeys(k for r in rows for k in r if k != "cause"))
+    # the same columns whatever the outcome (every draw may have failed)
+    names = list(dict.fromkeys([*STATUS_COLUMNS, *_metric_names(tasks[0]),
+                                *(MOTOR_COLUMNS if motor is not None else ()),
+                                *(k for r in rows for k in r if k != "cause")]))
     table = {"draw": np.arange(draws, dtype=float)}
     for name in names:
         table[name] = np.array([r.get(name, np.nan) for r in rows], dtype=float)

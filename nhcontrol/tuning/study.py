@@ -24,11 +24,12 @@ The study, its storage and its record:
   (Ctrl-C, a kill) loses no finished trial: the trial under way is recorded
   failed (``rejected_by = interrupted``), or, after a kill, failed by the next
   run on the same host (its worker is gone) or by Optuna's heartbeat after 3
-  minutes. ``trials`` is the total the study should reach, counting the
-  finished trials (complete or rejected): a second run completes the rest,
-  a larger number adds trials. Several workers on one study each run until
-  the study has that many (it may end with a few more, one per worker, by
-  the trials under way when it reached them).
+  minutes. A trial that raises is recorded failed (``rejected_by = error``, the
+  exception in ``reason``) and the run goes on. ``trials`` is the total the
+  study should reach, counting the finished trials (complete or rejected): a
+  second run completes the rest, a larger number adds trials. Several workers
+  on one study each run until the study has that many (it may end with a few
+  more, one per worker, by the trials under way when it reached them).
 - **Record.** The settings that define the cost (the loop, the draws, the
   cost, the bounds, the constraints, the sampler) are the study's user
   attribute ``nhcontrol``; a run whose settings differ from a stored study's
@@ -794,6 +795,11 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
             trial.set_user_attr("reason", r.reason)
             trial.set_user_attr("seconds", time.perf_counter() - t0)
             raise optuna.TrialPruned(f"{r.name}: {r.reason}") from None
+        except Exception as exc:  # a failure of the trial itself: recorded failed, go on
+            trial.set_user_attr("rejected_by", "error")
+            trial.set_user_attr("reason", " ".join(f"{type(exc).__name__}: {exc}".split()))
+            trial.set_user_attr("seconds", time.perf_counter() - t0)
+            raise
         trial.set_user_attr("seconds", time.perf_counter() - t0)
         if len(objectives) == 1:
             return terms["cost"]
@@ -840,7 +846,7 @@ def _optimize(study, objective, target: int, progress, multi: bool) -> None:
     bar.set_postfix_str(f"best {best_text()}, rejected {rejected}")
     try:
         study.optimize(objective, n_trials=target - done, callbacks=[callback],
-                       gc_after_trial=False)
+                       catch=(Exception,), gc_after_trial=False)
     finally:
         bar.close()
 
