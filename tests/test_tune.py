@@ -275,7 +275,7 @@ def test_the_sample_time_constraint_uses_the_analysis(tmp_path):
     study_trials = res.study.get_trials()
     assert any(t.state.name == "PRUNED" for t in study_trials)
     for t in study_trials:
-        ts = t.user_attrs["max_sample_time"]
+        ts = t.user_attrs["figures"]["max_sample_time"]
         if t.user_attrs.get("rejected_by") == "sample_time":
             assert ts < 1.5e-3
         else:

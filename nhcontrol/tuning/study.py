@@ -84,6 +84,8 @@ TUNE_FILES = ("best_gains.json", "trials.csv", "summary.json", "report.md", "his
 #: The metrics the error term may be (:func:`nhcontrol.metrics.metrics`), SI units.
 ERROR_METRICS = ("final_position_error", "max_position_error", "rms_position_error",
                  "max_heading_error", "final_heading_error")
+#: The analysis' figures a trial may record (:mod:`nhcontrol.tuning.constraints`).
+ANALYSIS_FIGURES = ("gain_margin", "disk_margin", "delay_margin", "max_sample_time")
 #: Single-objective samplers.
 SAMPLERS = ("tpe", "random")
 #: Trials of TPE's random start-up; NSGA-II's population.
@@ -209,14 +211,37 @@ def open_storage(url: str | None):
               else {"pool_pre_ping": True})
     import warnings
     try:
+        if file is not None:
+            _write_ahead(file)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs,
-                                              heartbeat_interval=HEARTBEAT,
-                                              grace_period=GRACE)
+            storage = optuna.storages.RDBStorage(url, engine_kwargs=kwargs,
+                                                 heartbeat_interval=HEARTBEAT,
+                                                 grace_period=GRACE)
     except Exception as exc:  # noqa: BLE001 - SQLAlchemy's and the driver's errors, one line
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ParameterError(f"cannot open storage {_redacted(url)!r}: {first}") from None
+    if file is not None:
+        from sqlalchemy import event
+        event.listen(storage.engine, "connect", _sqlite_normal)
+        storage.engine.dispose()  # connections from now on are the listener's
+    return storage
+
+
+def _write_ahead(file: Path) -> None:
+    """SQLite's write-ahead log for the study's file (kept in the file): readers (a second
+    worker, optuna-dashboard) do not block a writer, and a commit is one append."""
+    import sqlite3
+    with sqlite3.connect(file, timeout=SQLITE_TIMEOUT) as con:
+        con.execute("PRAGMA journal_mode=WAL")
+    con.close()
+
+
+def _sqlite_normal(dbapi_connection, _record) -> None:
+    """``synchronous=NORMAL`` under the write-ahead log: a commit is on disk when the process
+    ends, however it ends (a kill loses no finished trial); only a power loss can lose the
+    last commits, never the file."""
+    dbapi_connection.execute("PRAGMA synchronous=NORMAL")
 
 
 def _jsonable(obj):
@@ -391,21 +416,24 @@ def _csv(rows: list[dict]) -> str:
 def _trial_rows(study, names: list[str], objectives: list[str]) -> list[dict]:
     rows = []
     trials = study.get_trials(deepcopy=False)
-    motor = [c for c in MOTOR_COLUMNS if any(c in t.user_attrs for t in trials)]
+    seen = {k for t in trials for k in (t.user_attrs.get("figures") or {})}
+    motor = [c for c in MOTOR_COLUMNS if c in seen]
+    analysis = [c for c in ANALYSIS_FIGURES if c in seen]
     for t in trials:
         ua = t.user_attrs
+        fig = ua.get("figures") or {}
         row = {"number": t.number, "state": t.state.name}
         values = t.values if t.values is not None else [math.nan] * len(objectives)
         if len(objectives) == 1:
             row["cost"] = float(values[0])
         else:
             row.update({o: float(v) for o, v in zip(objectives, values)})
-        for k in ("error", "effort", "chattering", "max_peak_torque", *motor):
-            row[k] = float(ua.get(k, math.nan)) if ua.get(k) is not None else math.nan
+        for k in ("error", "effort", "chattering", "max_peak_torque", *analysis, *motor):
+            row[k] = float(fig[k]) if fig.get(k) is not None else math.nan
         row.update({n: float(t.params[n]) if n in t.params else math.nan for n in names})
         row["rejected_by"] = ua.get("rejected_by", "")
         row["reason"] = ua.get("reason", "")
-        row["seconds"] = float(ua.get("seconds", math.nan))
+        row["seconds"] = float(fig.get("seconds", math.nan))
         row["baseline"] = int(bool(ua.get("baseline", False)))
         row["worker"] = ua.get("worker", "")
         rows.append(row)
@@ -768,44 +796,47 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
 
     def attempt(trial):
         t0 = time.perf_counter()
-        trial.set_user_attr("worker", worker)
+        trial.set_user_attr("worker", worker)  # first: a killed trial's worker is known
         _fault_point("tune:trial")  # the tests' kill and interrupt, with a trial under way
         params = {b.name: trial.suggest_float(b.name, b.low, b.high, log=True)
                   for b in space.bounds}
         figures: dict = {}
         try:
-            try:
-                spec, _ = pre_check(spec_of, base, space, params, constraints, analysable,
-                                    figures)
-            finally:
-                for k, v in figures.items():
-                    trial.set_user_attr(k, v if math.isfinite(v) else None)
+            spec, _ = pre_check(spec_of, base, space, params, constraints, analysable,
+                                figures)
             ev = draws_of(spec, draws, seed, uncertainty)
             terms = robust_cost(ev, error, q, weights)
-            for k, v in terms.items():
-                trial.set_user_attr(k, v if math.isfinite(v) else None)
+            figures.update(terms)
             for col in MOTOR_COLUMNS:  # the largest over the draws
                 if col in ev.table:
-                    v = ev.max(col)
-                    trial.set_user_attr(col, v if math.isfinite(v) else None)
+                    figures[col] = ev.max(col)
             post_check(ev, terms, spec, limits, constraints.motor,
                        constraints.motor_saturation)
         except Rejected as r:
-            trial.set_user_attr("rejected_by", r.name)
-            trial.set_user_attr("reason", r.reason)
-            trial.set_user_attr("seconds", time.perf_counter() - t0)
+            _record_figures(trial, figures, t0, r.name, r.reason)
             raise optuna.TrialPruned(f"{r.name}: {r.reason}") from None
         except Exception as exc:  # a failure of the trial itself: recorded failed, go on
-            trial.set_user_attr("rejected_by", "error")
-            trial.set_user_attr("reason", " ".join(f"{type(exc).__name__}: {exc}".split()))
-            trial.set_user_attr("seconds", time.perf_counter() - t0)
+            _record_figures(trial, figures, t0, "error",
+                            " ".join(f"{type(exc).__name__}: {exc}".split()))
             raise
-        trial.set_user_attr("seconds", time.perf_counter() - t0)
+        _record_figures(trial, figures, t0)
         if len(objectives) == 1:
             return terms["cost"]
         return [terms[o] for o in objectives]
 
     return objective
+
+
+def _record_figures(trial, figures: dict, t0: float, name: str | None = None,
+                    reason: str | None = None) -> None:
+    """A trial's figures as one user attribute (one write to the storage), and a rejection's
+    ``rejected_by`` and ``reason``."""
+    figures = {k: (float(v) if math.isfinite(v) else None) for k, v in figures.items()}
+    figures["seconds"] = time.perf_counter() - t0
+    trial.set_user_attr("figures", figures)
+    if name is not None:
+        trial.set_user_attr("rejected_by", name)
+        trial.set_user_attr("reason", reason)
 
 
 def _optimize(study, objective, target: int, progress, multi: bool) -> None:
