@@ -385,6 +385,51 @@ def test_the_draws_run_on_any_executor_with_the_same_costs():
     assert [r["cost"] for r in dask.trials] == costs
 
 
+def _body_drive():
+    """An asymmetric differential drive with a caster (2 % radius mismatch), from its
+    J, S, Q, M, V, B only: defined here, as a user would."""
+    import sympy as sp
+
+    from nhcontrol.systems.nonholonomic import NonholonomicSystem
+    x, y, th = sp.symbols("x y theta", real=True)
+    xd, yd, thd = sp.symbols("x_dot y_dot theta_dot", real=True)
+    mass, inertia, rho_r, rho_l, b, c_o = params = sp.symbols(
+        "M_b J_b rho_r rho_l b c_o", positive=True)
+    c, s = sp.cos(th), sp.sin(th)
+    return NonholonomicSystem(
+        q=(x, y, th), qdot=(xd, yd, thd),
+        J=[[s, -c, 0]], S=[[c, 0], [s, 0], [0, 1]], Q=sp.eye(2),
+        M=[[mass, 0, mass * c_o * s], [0, mass, -mass * c_o * c],
+           [mass * c_o * s, -mass * c_o * c, inertia]],
+        V=[[0, 0, mass * c_o * thd * c], [0, 0, mass * c_o * thd * s], [0, 0, 0]],
+        B=sp.Matrix([[c / rho_r, c / rho_l], [s / rho_r, s / rho_l], [b / rho_r, -b / rho_l]]),
+        params=params, varpi=sp.symbols("u_fwd u_rot", real=True),
+        outputs=[th, x * c + y * s], internal=[x * s - y * c],
+        nominal=np.array([4.0, 0.3, 0.06, 0.0612, 0.16, 0.04]), name="tune test drive")
+
+
+@pytest.mark.slow
+def test_a_derived_system_defined_here_is_tuned_end_to_end():
+    """The issue's user system: with the paper's posture gains its draws stall or fail;
+    tuning γ1 and μ1 gives gains that finish every held-out draw, closer to the goal."""
+    from nhcontrol.blocks.derived import derived_system
+    from nhcontrol.registry import SYSTEMS
+
+    nhcontrol.register_system(derived_system("tune_test_drive", _body_drive,
+                                             ofb_tau_max=20.0), replace=True)
+    try:
+        res = nhcontrol.tune("posture", system="tune_test_drive", trials=12, draws=3,
+                             t_final=10.0, workers=2, progress=False,
+                             space={"gamma1": (5.0, 200.0), "mu1": (0.005, 0.2)})
+        ev = res.summary["evaluation"]["held_out"]
+        assert ev["best"]["failed_draws"] == 0
+        base = ev["baseline"]
+        assert base["failed_draws"] > 0 or ev["best"]["error"] < base["error"]
+        assert res.best_gains["system"] == "tune_test_drive"
+    finally:
+        SYSTEMS._entries.pop("tune_test_drive", None)
+
+
 # ------------------------------------------------------ storage, resume, workers
 
 def test_a_second_run_completes_the_study_and_a_larger_n_adds(tmp_path):

@@ -170,8 +170,8 @@ def gains_file(text: str) -> dict:
         gains = _gain_values(data["gains"], bad)
         if est is not None:
             gains[ESTIMATOR_GAINS_KEY] = _gain_values(est, bad, "estimator gain")
-        gains[TUNED_FOR_KEY] = {k: data.get(k) for k in ("controller", "estimator")
-                                if isinstance(data.get(k), str)}
+        gains[TUNED_FOR_KEY] = {k: data.get(k) for k in ("controller", "estimator", "system",
+                                                         "robot") if k in data}
         return gains
     return _gain_values(data, bad)
 
@@ -197,11 +197,15 @@ def file_gains(args: argparse.Namespace) -> tuple[dict | None, dict | None]:
     data = dict(args.gains or {})
     est = data.pop(ESTIMATOR_GAINS_KEY, None)
     tuned_for = data.pop(TUNED_FOR_KEY, {})
-    for what in ("controller", "estimator"):
-        want, have = tuned_for.get(what), getattr(args, what, None)
-        if want is not None and have is not None and want != have:
-            raise ValueError(f"--gains: the file holds gains tuned for the {want!r} {what}, "
-                             f"not {have!r}; give --{what} {want}")
+    for what in ("controller", "estimator", "system", "robot"):
+        if what not in tuned_for:
+            continue
+        want, have = tuned_for[what], getattr(args, what, None)
+        if want != have and (want is not None or what == "robot"):
+            mine = "no robot preset" if want is None else f"the {want!r} {what}"
+            fix = f"--{what} {want}" if want is not None else "no --robot"
+            raise ValueError(f"--gains: the file holds gains tuned for {mine}, not "
+                             f"{have!r}; give {fix}")
     return {**data, **dict(args.gain)} or None, est
 
 
