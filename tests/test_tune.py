@@ -74,12 +74,17 @@ def test_a_small_study_end_to_end(tmp_path):
     assert float(rows[0]["k1"]) == 2.5 and float(rows[0]["gamma1"]) == 12.0
     s = json.loads((out / "summary.json").read_text())
     assert s["trials"]["finished"] == 5 and s["study"]["sampler"] == "tpe"
-    costs = [float(r["cost"]) for r in rows if r["state"] == "COMPLETE"]
-    assert s["best"]["values"][0] == min(costs)
+    costs = sorted((float(r["cost"]), int(r["number"])) for r in rows
+                   if r["state"] == "COMPLETE")
+    # the best: of the 5 trials of least cost, the one of least cost on the recheck's draws
+    rc = s["recheck"]
+    assert [c["trial"] for c in rc["candidates"]] == [n for _, n in costs[:5]]
+    assert rc["seed"] == 2 and rc["noise_seed"] == 2  # neither the tuning's nor held-out's
+    assert s["best"]["trial"] == min(rc["candidates"], key=lambda c: c["recheck_cost"])["trial"]
     ev = s["evaluation"]
-    # the baseline's tuning figure is trial 0's cost, and the best is no worse
-    assert ev["tuning"]["baseline"]["cost"] == float(rows[0]["cost"])
-    assert ev["tuning"]["best"]["cost"] == min(costs) <= ev["tuning"]["baseline"]["cost"]
+    assert ev["tuning"]["best"]["cost"] == s["best"]["values"][0] == \
+        float(rows[s["best"]["trial"]]["cost"])
+    assert ev["tuning"]["baseline"]["cost"] == float(rows[0]["cost"])  # trial 0: the baseline
     assert ev["held_out"]["seed"] == 1 and ev["held_out"]["noise_seed"] == 1
     best = json.loads((out / "best_gains.json").read_text())
     assert best["gains"]["k1"] == s["best"]["params"]["k1"]
@@ -352,7 +357,8 @@ def test_a_user_system_registered_in_this_file_is_tuned_end_to_end(tmp_path):
     try:
         out = tmp_path / "tune"
         res = nhcontrol.tune("posture", system="heavy_test_robot", trials=5, out=out,
-                             space={"k1": (1.0, 6.0), "gamma1": (4.0, 40.0)}, **QUICK_API)
+                             space={"k1": (1.0, 6.0), "gamma1": (4.0, 40.0)}, recheck=0,
+                             **QUICK_API)
         assert res.summary["settings"]["loop"]["system"] == "heavy_test_robot"
         assert res.summary["settings"]["loop"]["nominal"]["m"] == 9.0
         ev = res.summary["evaluation"]

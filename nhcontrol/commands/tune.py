@@ -84,6 +84,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "--noise-seed + 1)")
     g.add_argument("--holdout-draws", type=int, default=None, metavar="M",
                    help="held-out draws (default --draws)")
+    g.add_argument("--recheck", type=int, default=5, metavar="K",
+                   help="choose the best gains among the K trials of least cost by their "
+                        "cost on fresh draws (default 5; 0: the trial of least cost)")
+    g.add_argument("--recheck-draws", type=int, default=None, metavar="M",
+                   help="draws of the recheck (default --draws)")
     c = p.add_argument_group("the cost")
     c.add_argument("--tune", dest="space", type=_bound, action="append", default=[],
                    metavar="NAME[=LO:HI]",
@@ -199,7 +204,8 @@ def run(args) -> int:
                    percentile=args.percentile, weights=weights, objectives=args.objectives,
                    constraints=constraints, sampler=args.sampler, storage=args.storage,
                    study=args.study, out=args.out, holdout_seed=args.holdout_seed,
-                   holdout_draws=args.holdout_draws, executor=executor, workers=args.workers,
+                   holdout_draws=args.holdout_draws, recheck=args.recheck,
+                   recheck_draws=args.recheck_draws, executor=executor, workers=args.workers,
                    progress=args.progress, command=_command_line())
     finally:
         if close is not None:

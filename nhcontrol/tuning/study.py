@@ -473,6 +473,16 @@ def report(summary: dict) -> str:
             fig = sec[who]
             lines.append(f"| {where.replace('_', '-')} (seed {sec['seed']}, {sec['draws']}) | "
                          f"{who} | " + " | ".join(_fmt(fig.get(c)) for c in cols) + " |")
+    rc = s.get("recheck")
+    if rc and rc["candidates"]:
+        lines += ["", f"Best: trial {s['best']['trial']}, of the {len(rc['candidates'])} "
+                  f"trials of least cost the one of least cost on {rc['draws']} fresh draws "
+                  f"(seed {rc['seed']}): "
+                  + ", ".join(f"trial {c['trial']} {_fmt(c['cost'])} -> "
+                              f"{_fmt(c['recheck_cost'])}"
+                              + (f" ({c['rejected_by']})" if c["rejected_by"] else "")
+                              for c in rc["candidates"]) + "."
+                  + (f" {rc['note']}." if rc.get("note") else "")]
     lines += ["", f"error: P{s['settings']['percentile']:g} of {s['settings']['error']} [m]; "
               f"effort: P of the integral of |tau| [N m s]; chattering: P of the torque's "
               f"total variation [N m]; max_peak_torque: largest |tau| over the draws [N m].",
@@ -524,6 +534,7 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
          weights: dict | None = None, objectives=("error",), constraints=None,
          sampler: str = "tpe", storage: str | None = None, study: str = "nhcontrol-tune",
          out=None, holdout_seed: int | None = None, holdout_draws: int | None = None,
+         recheck: int = 5, recheck_draws: int | None = None,
          executor=None, workers: int | None = None, progress: bool | None = None,
          command: str | None = None, **settings) -> TuneResult:
     """Tune a loop's controller and estimator gains against a robust Monte Carlo cost.
@@ -589,6 +600,14 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
         and ``noise_seed + 1``); must differ from ``seed``.
     holdout_draws : int, optional
         Held-out draws (default ``draws``).
+    recheck : int
+        The best gains are chosen among the ``recheck`` trials of least cost by
+        their cost on fresh draws (seed and noise seed: the first of ``seed + 2``,
+        ``seed + 3`` ... that is neither ``seed`` nor ``holdout_seed``), against
+        the winner's curse of a percentile over few draws; 0 or 1: the trial of
+        least cost (default 5). One objective only.
+    recheck_draws : int, optional
+        Draws of the recheck (default ``draws``).
     executor : concurrent.futures.Executor, optional
         Runs each trial's draws (threads, processes, a dask client's
         ``get_executor()``); default a thread pool of ``workers`` threads.
@@ -660,6 +679,10 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
                              f"are draws the tuning never saw")
     holdout_draws = draws if holdout_draws is None else whole(
         "holdout_draws", holdout_draws, 1, what="a whole number of draws >= 1")
+    recheck = whole("recheck", recheck, 0, what="a whole number of trials >= 0")
+    recheck_draws = draws if recheck_draws is None else whole(
+        "recheck_draws", recheck_draws, 1, what="a whole number of draws >= 1")
+    recheck_seed = next(k for k in range(seed + 2, seed + 5) if k not in (seed, holdout_seed))
     if not isinstance(study, str) or not study.strip():
         raise ParameterError(f"study must be a name, got {study!r}")
     if workers is not None:
@@ -742,10 +765,14 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
                                    seed, uncertainty, draws_of, error, percentile, weights,
                                    objectives, limits, worker)
             _optimize(the_study, objective, trials, progress, len(objectives) > 1)
+            chosen = _recheck(the_study, space, spec_of, objectives, recheck, recheck_draws,
+                              recheck_seed, noise_seed + 2, uncertainty, draws_of, error,
+                              percentile, weights, limits, constraints)
             result = _result(the_study, base, space, spec_of, objectives, error, percentile,
                              weights, draws, seed, noise_seed, holdout_seed, holdout_draws,
                              uncertainty, draws_of, constraints, refusal, record, url,
-                             study.strip(), kind, trials, baseline_eval, command, start)
+                             study.strip(), kind, trials, baseline_eval, command, start,
+                             chosen)
         finally:
             if own_pool is not None:
                 own_pool.shutdown(cancel_futures=True)
@@ -885,7 +912,7 @@ def _optimize(study, objective, target: int, progress, multi: bool) -> None:
 def _result(study, base, space, spec_of, objectives, error, q, weights, draws, seed,
             noise_seed, holdout_seed, holdout_draws, uncertainty, draws_of, constraints,
             refusal, record, url, name, kind, target, baseline_eval, command,
-            start) -> TuneResult:
+            start, chosen=None) -> TuneResult:
     rows = _trial_rows(study, space.names, objectives)
     states = [r["state"] for r in rows]
     rejections: dict = {}
@@ -897,7 +924,8 @@ def _result(study, base, space, spec_of, objectives, error, q, weights, draws, s
     pareto = None
     if complete:
         if len(objectives) == 1:
-            best = study.best_trial
+            best = study.best_trial if chosen is None or chosen["trial"] is None else next(
+                t for t in complete if t.number == chosen["trial"])
         else:
             front = sorted(study.best_trials, key=lambda t: (t.values[0], t.number))
             best = front[0]
@@ -921,7 +949,7 @@ def _result(study, base, space, spec_of, objectives, error, q, weights, draws, s
                         "motor": bool(constraints.motor and base.actuator is not None
                                       and base.actuator.name == "dc_motor")},
         "baseline": {"gains": space.controller, "estimator_gains": space.estimator},
-        "best": None, "evaluation": None,
+        "recheck": chosen, "best": None, "evaluation": None,
     }
     best_gains = None
     if best is not None:
@@ -945,6 +973,36 @@ def _result(study, base, space, spec_of, objectives, error, q, weights, draws, s
     from ..response import versions
     summary["versions"] = {**versions(), "optuna": _optuna().__version__}
     return TuneResult(study, summary, best_gains, rows, pareto)
+
+
+def _recheck(study, space, spec_of, objectives, k, n, seed, noise_seed, uncertainty, draws_of,
+             error, q, weights, limits, constraints) -> dict | None:
+    """The best of the ``k`` trials of least cost, by their cost on ``n`` fresh draws."""
+    if len(objectives) > 1 or k < 1:
+        return None
+    complete = sorted((t for t in study.get_trials(deepcopy=False)
+                       if t.state.name == "COMPLETE"), key=lambda t: (t.value, t.number))
+    rows = []
+    for t in complete[:k]:
+        ctrl, est = space.gains(t.params)
+        spec = spec_of(ctrl, est, noise_seed)
+        ev = draws_of(spec, n, seed, uncertainty)
+        terms = robust_cost(ev, error, q, weights)
+        row = {"trial": t.number, "cost": float(t.value), "recheck_cost": terms["cost"],
+               "rejected_by": None}
+        try:
+            post_check(ev, terms, spec, limits, constraints.motor,
+                       constraints.motor_saturation)
+        except Rejected as r:
+            row.update(rejected_by=r.name, reason=r.reason)
+        rows.append(row)
+    ok = [r for r in rows if r["rejected_by"] is None and math.isfinite(r["recheck_cost"])]
+    winner = min(ok, key=lambda r: (r["recheck_cost"], r["trial"])) if ok else None
+    return {"seed": seed, "draws": n, "noise_seed": noise_seed, "candidates": rows,
+            "trial": None if winner is None else winner["trial"],
+            "note": None if winner is not None or not rows else
+            "no candidate met the constraints on the recheck draws: the trial of least cost "
+            "is kept"}
 
 
 def _mean(values) -> float | None:
