@@ -29,6 +29,7 @@ COMMANDS = {"simulate": "simulate one closed-loop run",
             "analyze": "linearized HGO poles, closed-loop Hurwitz checks and margins",
             "tune": "robust gain design: an Optuna study against Monte Carlo percentiles",
             "reproduce": "reproduce the paper's figures and tables",
+            "export": "export the digital controller and observer as C99",
             "plugins": "list the registered blocks, where each came from, and the plugins "
                        "that failed to load"}
 
