@@ -121,24 +121,26 @@ def test_the_cost_is_the_percentile_of_a_montecarlo_run_on_the_same_draws(tmp_pa
 
 def test_with_noise_each_draw_has_its_own_noise_seed():
     """Draw i of a noisy loop is the draw of the same parameters and phase with the noise
-    seed draw_noise_seed(noise seed, i); with noise_per_draw=False every draw has the noise
-    seed's sequence, and the figures are montecarlo's."""
+    seed draw_noise_seed(noise seed, i): montecarlo(noise_per_draw=True)'s draws; with
+    noise_per_draw=False every draw has the noise seed's one sequence, as montecarlo's."""
     from nhcontrol.tuning import evaluate
     from nhcontrol.tuning.cost import draw_noise_seed
 
     spec = nhcontrol.resolve("posture", estimator="hgo", noise=1e-3, t_final=2.0,
-                             uncertainty=0.0, seed=4)
+                             uncertainty=0.0)
     own = evaluate(spec, 3, seed=2, uncertainty=0.2)
     shared = evaluate(spec, 3, seed=2, uncertainty=0.2, noise_per_draw=False)
     assert not np.array_equal(own.table["chattering"], shared.table["chattering"])
     for i in range(3):
-        alone = evaluate(spec.replace(seed=draw_noise_seed(4, i)), 3, seed=2, uncertainty=0.2,
+        alone = evaluate(spec.replace(seed=draw_noise_seed(0, i)), 3, seed=2, uncertainty=0.2,
                          noise_per_draw=False)
         assert own.table["chattering"][i] == alone.table["chattering"][i]
-    mc = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", seed=2, noise=1e-3, t_final=2.0,
-                              workers=1, progress=False)
-    zero = evaluate(spec.replace(seed=0), 3, seed=2, uncertainty=0.2, noise_per_draw=False)
-    assert np.array_equal(zero.table["final_position_error"], mc.table["final_position_error"])
+    kwargs = dict(seed=2, noise=1e-3, t_final=2.0, workers=1, progress=False)
+    mc = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", noise_per_draw=True, **kwargs)
+    assert np.array_equal(own.table["chattering"], mc.table["chattering"])
+    one = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", **kwargs)
+    assert np.array_equal(shared.table["final_position_error"],
+                          one.table["final_position_error"])
 
 
 def test_best_gains_round_trip_through_simulate_and_montecarlo(tmp_path):

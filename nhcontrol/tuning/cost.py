@@ -5,11 +5,11 @@ draw of :mod:`nhcontrol.montecarlo`: ``SeedSequence(seed, spawn_key=(i,))``
 gives the true parameters (uniform within ±F of nominal) and the
 disturbance's phase. Where the loop has a seeded signal (measurement noise,
 pose dropouts), draw i also has its own noise seed, :func:`draw_noise_seed`
-of the evaluation's noise seed and i (``noise_per_draw=False``: one sequence,
-the noise seed's, for every draw, as ``montecarlo``). Every trial sees the
-same draws, so trials differ by their gains alone (common random numbers),
-and without noise a draw's metrics are those ``nhcontrol montecarlo`` gives
-for the same seed and settings.
+of the evaluation's noise seed and i, as ``montecarlo(noise_per_draw=True)``
+(``noise_per_draw=False``: one sequence, the noise seed's, for every draw).
+Every trial sees the same draws, so trials differ by their gains alone
+(common random numbers), and a draw's metrics are those ``nhcontrol
+montecarlo`` gives for the same seeds and settings.
 
 Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
 ``min(5 s, t_final / 2)``, as ``montecarlo``, on its output grid of 10 ms),
@@ -43,7 +43,17 @@ from ..checks import output_times, solver_options
 from ..exceptions import KernelError, ParameterError
 from ..fast import FastLoop, fast_loop
 from ..metrics import metrics
-from ..montecarlo import STATUS_COLUMNS, ChunkTask, _draw, _metric_names, _outcome, _warm
+from ..montecarlo import (
+    STATUS_COLUMNS,
+    ChunkTask,
+    _draw,
+    _metric_names,
+    _noise_per_draw,
+    _outcome,
+    _reseeded,
+    _warm,
+    noise_seed_of,
+)
 from ..outcomes import Outcome
 from ..run import RUN_DEFAULTS, run
 from ..simulate import build
@@ -63,7 +73,8 @@ MOTOR_SLACK = 1e-9
 
 
 def draw_noise_seed(noise_seed: int, index: int) -> int:
-    """The noise seed of draw ``index``: ``SeedSequence((noise_seed, index))``'s first 32 bits.
+    """The noise seed of draw ``index``: :func:`nhcontrol.montecarlo.noise_seed_of`'s, so
+    ``montecarlo(..., noise_per_draw=True)`` runs the same draws.
 
     Examples
     --------
@@ -71,7 +82,7 @@ def draw_noise_seed(noise_seed: int, index: int) -> int:
     >>> draw_noise_seed(0, 0) == draw_noise_seed(0, 0) != draw_noise_seed(0, 1)
     True
     """
-    return int(np.random.SeedSequence((int(noise_seed), int(index))).generate_state(1)[0])
+    return noise_seed_of(int(noise_seed), int(index))
 
 
 def _seeded(spec) -> bool:
@@ -97,14 +108,14 @@ def _draw_tasks(base, spec, indices, seed, uncertainty, chunk_size, timepts, tol
 
 
 def _base(spec, executor):
-    """The loop of ``spec`` compiled, or on python-control (threads only)."""
+    """The loop of ``spec`` compiled, or on python-control (threads only); and its setup."""
     setup = build(spec)
     try:
-        return fast_loop(setup)
+        return fast_loop(setup), setup
     except KernelError:  # a block without kernels: python-control, on threads only
         if executor is not None and not isinstance(executor, ThreadPoolExecutor):
             raise
-        return setup
+        return setup, setup
 
 
 def default_error(spec) -> str:
@@ -152,12 +163,13 @@ def _motor_demand(sig: dict, motor: tuple) -> dict:
     return out
 
 
-def _one(task: ChunkTask, motor, plant, phase, over) -> dict:
+def _one(task: ChunkTask, motor, plant, phase, over, noise_seed=None) -> dict:
     params = {**task.params, **dict(zip(task.override_names, over)), "dist_phase": phase}
     rtol, atol, max_step, bound = task.tolerances
     compiled = isinstance(task.base, FastLoop)
-    ran = run(task.base, task.timepts, method=None if compiled else "LSODA", rtol=rtol,
-              atol=atol, max_step=max_step, bound=bound, params=params, progress=False)
+    ran = run(_reseeded(task, noise_seed), task.timepts,
+              method=None if compiled else "LSODA", rtol=rtol, atol=atol, max_step=max_step,
+              bound=bound, params=params, progress=False)
     row = _outcome(ran.outcome, ran.t_stop, ran.nfev)
     if not ran.ok:
         row["cause"] = f"{ran.outcome.label} at t = {ran.t_stop:.4g} s"
@@ -174,9 +186,10 @@ def run_tune_chunk(chunk: _Chunk) -> list[dict]:
     """Run one chunk's draws (the unit an executor receives); a draw that raises is a row."""
     rows = []
     task = chunk.task
-    for plant, phase, over in zip(task.plants, task.phases, task.overrides):
+    seeds = task.noise_seeds if task.noise_seeds is not None else [None] * len(task.indices)
+    for plant, phase, over, noise_seed in zip(task.plants, task.phases, task.overrides, seeds):
         try:
-            rows.append(_one(task, chunk.motor, plant, phase, over))
+            rows.append(_one(task, chunk.motor, plant, phase, over, noise_seed))
         except Exception as exc:  # noqa: BLE001 - one draw's failure, kept as its row
             what = getattr(exc, "outcome", None) or Outcome.EXCEPTION
             rows.append(_outcome(what) | {"cause": f"{type(exc).__name__}: {exc}"})
@@ -266,14 +279,19 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
     if not 0 <= transient < spec.t_final:
         raise ParameterError(f"transient = {transient:g} s must lie in [0, t_final = "
                              f"{spec.t_final:g} s)")
-    if noise_per_draw and _seeded(spec):
-        groups = [(spec.replace(seed=draw_noise_seed(spec.seed, i)), [i]) for i in range(draws)]
+    base, setup = _base(spec, executor)
+    if noise_per_draw and _seeded(spec) and not isinstance(base, FastLoop):
+        # python-control's loop: one loop per draw, with the draw's noise seed
+        tasks = []
+        for i in range(draws):
+            s = spec.replace(seed=draw_noise_seed(spec.seed, i))
+            tasks += _draw_tasks(_base(s, executor)[0], s, [i], seed, uncertainty, chunk_size,
+                                 timepts, tol, transient)
     else:
-        groups = [(spec, list(range(draws)))]
-    tasks = []
-    for s, indices in groups:
-        tasks += _draw_tasks(_base(s, executor), s, indices, seed, uncertainty, chunk_size,
-                             timepts, tol, transient)
+        tasks = _draw_tasks(base, spec, range(draws), seed, uncertainty, chunk_size, timepts,
+                            tol, transient)
+        if noise_per_draw and _seeded(spec):  # each draw's noise tables into the one loop
+            tasks = _noise_per_draw(tasks, setup, spec.seed)
     motor = _motor_constants(spec)
     start = time.perf_counter()
     _warm(tasks[0])
