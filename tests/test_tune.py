@@ -74,12 +74,17 @@ def test_a_small_study_end_to_end(tmp_path):
     assert float(rows[0]["k1"]) == 2.5 and float(rows[0]["gamma1"]) == 12.0
     s = json.loads((out / "summary.json").read_text())
     assert s["trials"]["finished"] == 5 and s["study"]["sampler"] == "tpe"
-    costs = [float(r["cost"]) for r in rows if r["state"] == "COMPLETE"]
-    assert s["best"]["values"][0] == min(costs)
+    costs = sorted((float(r["cost"]), int(r["number"])) for r in rows
+                   if r["state"] == "COMPLETE")
+    # the best: of the 5 trials of least cost, the one of least cost on the recheck's draws
+    rc = s["recheck"]
+    assert [c["trial"] for c in rc["candidates"]] == [n for _, n in costs[:5]]
+    assert rc["seed"] == 2 and rc["noise_seed"] == 2  # neither the tuning's nor held-out's
+    assert s["best"]["trial"] == min(rc["candidates"], key=lambda c: c["recheck_cost"])["trial"]
     ev = s["evaluation"]
-    # the baseline's tuning figure is trial 0's cost, and the best is no worse
-    assert ev["tuning"]["baseline"]["cost"] == float(rows[0]["cost"])
-    assert ev["tuning"]["best"]["cost"] == min(costs) <= ev["tuning"]["baseline"]["cost"]
+    assert ev["tuning"]["best"]["cost"] == s["best"]["values"][0] == \
+        float(rows[s["best"]["trial"]]["cost"])
+    assert ev["tuning"]["baseline"]["cost"] == float(rows[0]["cost"])  # trial 0: the baseline
     assert ev["held_out"]["seed"] == 1 and ev["held_out"]["noise_seed"] == 1
     best = json.loads((out / "best_gains.json").read_text())
     assert best["gains"]["k1"] == s["best"]["params"]["k1"]
@@ -116,24 +121,26 @@ def test_the_cost_is_the_percentile_of_a_montecarlo_run_on_the_same_draws(tmp_pa
 
 def test_with_noise_each_draw_has_its_own_noise_seed():
     """Draw i of a noisy loop is the draw of the same parameters and phase with the noise
-    seed draw_noise_seed(noise seed, i); with noise_per_draw=False every draw has the noise
-    seed's sequence, and the figures are montecarlo's."""
+    seed draw_noise_seed(noise seed, i): montecarlo(noise_per_draw=True)'s draws; with
+    noise_per_draw=False every draw has the noise seed's one sequence, as montecarlo's."""
     from nhcontrol.tuning import evaluate
     from nhcontrol.tuning.cost import draw_noise_seed
 
     spec = nhcontrol.resolve("posture", estimator="hgo", noise=1e-3, t_final=2.0,
-                             uncertainty=0.0, seed=4)
+                             uncertainty=0.0)
     own = evaluate(spec, 3, seed=2, uncertainty=0.2)
     shared = evaluate(spec, 3, seed=2, uncertainty=0.2, noise_per_draw=False)
     assert not np.array_equal(own.table["chattering"], shared.table["chattering"])
     for i in range(3):
-        alone = evaluate(spec.replace(seed=draw_noise_seed(4, i)), 3, seed=2, uncertainty=0.2,
+        alone = evaluate(spec.replace(seed=draw_noise_seed(0, i)), 3, seed=2, uncertainty=0.2,
                          noise_per_draw=False)
         assert own.table["chattering"][i] == alone.table["chattering"][i]
-    mc = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", seed=2, noise=1e-3, t_final=2.0,
-                              workers=1, progress=False)
-    zero = evaluate(spec.replace(seed=0), 3, seed=2, uncertainty=0.2, noise_per_draw=False)
-    assert np.array_equal(zero.table["final_position_error"], mc.table["final_position_error"])
+    kwargs = dict(seed=2, noise=1e-3, t_final=2.0, workers=1, progress=False)
+    mc = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", noise_per_draw=True, **kwargs)
+    assert np.array_equal(own.table["chattering"], mc.table["chattering"])
+    one = nhcontrol.montecarlo(3, 0.2, "posture", "hgo", **kwargs)
+    assert np.array_equal(shared.table["final_position_error"],
+                          one.table["final_position_error"])
 
 
 def test_best_gains_round_trip_through_simulate_and_montecarlo(tmp_path):
@@ -352,7 +359,8 @@ def test_a_user_system_registered_in_this_file_is_tuned_end_to_end(tmp_path):
     try:
         out = tmp_path / "tune"
         res = nhcontrol.tune("posture", system="heavy_test_robot", trials=5, out=out,
-                             space={"k1": (1.0, 6.0), "gamma1": (4.0, 40.0)}, **QUICK_API)
+                             space={"k1": (1.0, 6.0), "gamma1": (4.0, 40.0)}, recheck=0,
+                             **QUICK_API)
         assert res.summary["settings"]["loop"]["system"] == "heavy_test_robot"
         assert res.summary["settings"]["loop"]["nominal"]["m"] == 9.0
         ev = res.summary["evaluation"]
@@ -383,6 +391,51 @@ def test_the_draws_run_on_any_executor_with_the_same_costs():
                             ) as client:
         dask = nhcontrol.tune("posture", executor=client.get_executor(), **kwargs)
     assert [r["cost"] for r in dask.trials] == costs
+
+
+def _body_drive():
+    """An asymmetric differential drive with a caster (2 % radius mismatch), from its
+    J, S, Q, M, V, B only: defined here, as a user would."""
+    import sympy as sp
+
+    from nhcontrol.systems.nonholonomic import NonholonomicSystem
+    x, y, th = sp.symbols("x y theta", real=True)
+    xd, yd, thd = sp.symbols("x_dot y_dot theta_dot", real=True)
+    mass, inertia, rho_r, rho_l, b, c_o = params = sp.symbols(
+        "M_b J_b rho_r rho_l b c_o", positive=True)
+    c, s = sp.cos(th), sp.sin(th)
+    return NonholonomicSystem(
+        q=(x, y, th), qdot=(xd, yd, thd),
+        J=[[s, -c, 0]], S=[[c, 0], [s, 0], [0, 1]], Q=sp.eye(2),
+        M=[[mass, 0, mass * c_o * s], [0, mass, -mass * c_o * c],
+           [mass * c_o * s, -mass * c_o * c, inertia]],
+        V=[[0, 0, mass * c_o * thd * c], [0, 0, mass * c_o * thd * s], [0, 0, 0]],
+        B=sp.Matrix([[c / rho_r, c / rho_l], [s / rho_r, s / rho_l], [b / rho_r, -b / rho_l]]),
+        params=params, varpi=sp.symbols("u_fwd u_rot", real=True),
+        outputs=[th, x * c + y * s], internal=[x * s - y * c],
+        nominal=np.array([4.0, 0.3, 0.06, 0.0612, 0.16, 0.04]), name="tune test drive")
+
+
+@pytest.mark.slow
+def test_a_derived_system_defined_here_is_tuned_end_to_end():
+    """The issue's user system: with the paper's posture gains its draws stall or fail;
+    tuning γ1 and μ1 gives gains that finish every held-out draw, closer to the goal."""
+    from nhcontrol.blocks.derived import derived_system
+    from nhcontrol.registry import SYSTEMS
+
+    nhcontrol.register_system(derived_system("tune_test_drive", _body_drive,
+                                             ofb_tau_max=20.0), replace=True)
+    try:
+        res = nhcontrol.tune("posture", system="tune_test_drive", trials=12, draws=3,
+                             t_final=10.0, workers=2, progress=False,
+                             space={"gamma1": (5.0, 200.0), "mu1": (0.005, 0.2)})
+        ev = res.summary["evaluation"]["held_out"]
+        assert ev["best"]["failed_draws"] == 0
+        base = ev["baseline"]
+        assert base["failed_draws"] > 0 or ev["best"]["error"] < base["error"]
+        assert res.best_gains["system"] == "tune_test_drive"
+    finally:
+        SYSTEMS._entries.pop("tune_test_drive", None)
 
 
 # ------------------------------------------------------ storage, resume, workers
