@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from nhcontrol.export import export_c
-from nhcontrol.export.arm import arm_linux_example, cortex_m4, tools_missing
+from nhcontrol.export.arm import ServedFirmware, arm_linux_example, cortex_m4, tools_missing
 from nhcontrol.export.pil import (
     CFLAGS,
     FLOAT_FLAGS,
@@ -57,7 +57,18 @@ def pil(folder: Path, precision: str, seconds: float, settings: dict) -> dict:
     late = float_deviation(c["tau"][int(0.6 * n):], p["tau"][int(0.6 * n):],
                            mod.info["tau_max"])
     return {"mod": mod, "err": err, "dev": dev, "late": late["max"], "py": p["tau"],
-            "setup": setup}
+            "setup": setup, "tau": c["tau"], "n": n}
+
+
+def arm_closed_loop(folder: Path, f: dict) -> float:
+    """max |Δτ| [N m] of the closed loop with the example under qemu-arm as the
+    controller, against the host float build's closed loop."""
+    arm = ServedFirmware(folder, f["mod"])
+    try:
+        a = closed_loop(arm, f["setup"], f["n"])
+    finally:
+        arm.close()
+    return float(np.max(np.abs(a["tau"] - f["tau"])))
 
 
 def sensitivity(d: dict, seconds: float) -> float:
@@ -102,11 +113,12 @@ def main(seconds: float = 10.0) -> str:
                 seq = np.loadtxt(folder / "sequence.csv", delimiter=",", skiprows=1)
                 o, im, st = m4["object"], m4["image"], m4["stack"]
                 replay = float_deviation(arm[:, 1:3], seq[:, 7:9], bound, 1.0)
+                loop = arm_closed_loop(folder, f)
                 arm_rows.append(
                     f"| {label} | {o['text']} | {o['data']} | {o['bss']} | {im['text']} / "
                     f"{im['data']} / {im['bss']} | {st['frame']} | {st['worst']} | "
                     f"{np.max(np.abs(arm[:, 1:3] - host[:, 1:3])):.3g} | "
-                    f"{replay['max']:.2e} |")
+                    f"{replay['max']:.2e} | {loop:.3g} |")
                 m4_command = m4["command"]
     text = [
         "# The C export: processor-in-the-loop match, ARM sizes and stack",
@@ -143,8 +155,11 @@ def main(seconds: float = 10.0) -> str:
             "double ones, so it drifts more than in the closed loop).",
             "",
             "| case | text | data | bss | image | nhc_step frame | worst stack | "
-            "qemu vs host float | replay vs Python / bound |",
-            "|---|---|---|---|---|---|---|---|---|", *arm_rows, ""]
+            "qemu vs host float | replay vs Python / bound | qemu closed loop vs host |",
+            "|---|---|---|---|---|---|---|---|---|---|", *arm_rows, "",
+            f"The last column: the {seconds:g} s closed loop with the example under "
+            "`qemu-arm --serve` as the controller (`nhcontrol.export.arm.ServedFirmware`), "
+            "max |Δτ| [N m] against the host float build's closed loop.", ""]
     else:
         text += ["(ARM tools missing: no cross builds.)", ""]
     return "\n".join(text)
