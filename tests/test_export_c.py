@@ -173,11 +173,13 @@ def _string(x):
 
 
 def test_translator_refuses_with_function_and_line():
-    for fn, what in ((_unsupported, "ListComp"), (_string, "not a number")):
+    import inspect
+    for fn, what, offset in ((_unsupported, "ListComp", 2), (_string, "not a number", 2)):
         with pytest.raises(TranslationError) as err:
             CModule().function(fn, (REAL,))
         msg = str(err.value)
-        assert fn.__name__ in msg and "test_export_c.py:" in msg and what in msg
+        line = inspect.getsourcelines(fn.py_func)[1] + offset  # the offending line
+        assert fn.__name__ in msg and f"test_export_c.py:{line})" in msg and what in msg
         assert "\n" not in msg
 
 

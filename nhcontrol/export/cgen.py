@@ -47,6 +47,7 @@ import inspect
 import math
 import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numba.core.dispatcher import Dispatcher
@@ -259,7 +260,10 @@ class CModule:
             if spec is None:
                 cname = self._cname(py)
                 spec = _Spec(cname, gen.result, frozenset(gen.written), "")
-                spec.text = gen.signature_text(cname) + " {\n" + body + "}\n"
+                where = (f"{Path(filename).name}:{lineno + node.lineno}"
+                         if py not in self.sources else "generated source")
+                spec.text = (f"/* {_label(py)} ({where}) */\n"
+                             + gen.signature_text(cname) + " {\n" + body + "}\n")
                 self._texts[dedupe] = spec
                 self._order.append(spec.text)
             self._specs[key] = spec
@@ -298,7 +302,7 @@ class CModule:
         if node.name != py.__name__ and py.__name__ not in ("<lambda>",):
             named = [n for n in funcs if n.name == py.__name__]
             node = named[0] if named else node
-        return node, lineno - node.lineno, filename
+        return node, lineno - 1, filename  # co_firstlineno: the source's first line
 
     def _helper_text(self) -> list[str]:
         out = []
