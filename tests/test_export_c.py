@@ -403,3 +403,13 @@ def test_cli_exports_and_refuses(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("nhcontrol export: error:") and "\n" not in err
         assert not bad.exists()
+
+
+@pytest.mark.parametrize("name", ["cgen", "module", "pil", "arm", "drive"])
+def test_module_examples(name):
+    """The Examples of the export's modules run as written."""
+    import doctest
+    import importlib
+    module = importlib.import_module(f"nhcontrol.export.{name}")
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -40,11 +40,21 @@ def _run(cmd, **kw):
 
 
 def stack_usage(ci_text: str, root: str = "nhc_step") -> dict:
-    """The worst-case stack of ``root`` from a ``-fcallgraph-info=su`` file.
+    r"""The worst-case stack of ``root`` from a ``-fcallgraph-info=su`` file.
 
     Returns ``frame`` (root's own), ``worst`` (the deepest chain of known frames),
     ``path`` (its functions) and ``external`` (called functions of unknown frame:
     the C library's).
+
+    Examples
+    --------
+    >>> from nhcontrol.export.arm import stack_usage
+    >>> ci = ('node: { title: "a.c:nhc_step" label: "nhc_step\\n40 bytes (static)" }\n'
+    ...       'node: { title: "a.c:f" label: "f\\n24 bytes (static)" }\n'
+    ...       'edge: { sourcename: "a.c:nhc_step" targetname: "a.c:f" label: "" }\n'
+    ...       'edge: { sourcename: "a.c:f" targetname: "sinf" label: "" }\n')
+    >>> stack_usage(ci)
+    {'frame': 40, 'worst': 64, 'path': ['nhc_step', 'f'], 'external': ['sinf']}
     """
     frames, edges, external = {}, {}, set()
     for m in re.finditer(r'node: \{ title: "([^"]+)" label: "([^"]*)"', ci_text):

@@ -131,7 +131,14 @@ lrint round lround fdim fmax fmin fma scalbn ilogb errno""".split()) | frozenset
 
 
 def c_literal(value, precision: str = "double") -> str:
-    """A C literal of the real ``value`` in ``precision`` (``INFINITY``, ``NAN`` as macros)."""
+    """A C literal of the real ``value`` in ``precision`` (infinities and NaN as macros).
+
+    Examples
+    --------
+    >>> from nhcontrol.export.cgen import c_literal
+    >>> c_literal(0.1), c_literal(0.1, "float"), c_literal(2.0), c_literal(float("inf"))
+    ('0.1', '0.100000001f', '2.0', 'HUGE_VAL')
+    """
     v = float(value)
     if math.isnan(v):
         return "((nhc_real)NAN)"

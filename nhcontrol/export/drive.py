@@ -24,6 +24,18 @@ def inversion_voltage(tau_cmd, wheel_speed, p):
 
     ``p``: the motor's kernel vector (:data:`~nhcontrol.blocks.actuators.MOTOR_NAMES`:
     R, La, kt, ke, N, eta, V_max, i_max, wc); ``wheel_speed`` [rad/s].
+
+    Examples
+    --------
+    The XL430-W250 at rest: 1 N m needs R / (η N kt) = 7.9 V; at 4 rad/s the back-EMF
+    adds ke N ϖ, and the supply caps it at 11.1 V:
+
+    >>> import numpy as np
+    >>> from nhcontrol.blocks.actuators import MOTOR_NAMES, XL430_W250
+    >>> from nhcontrol.export.drive import inversion_voltage
+    >>> p = np.array([getattr(XL430_W250, n) for n in MOTOR_NAMES])
+    >>> round(inversion_voltage(1.0, 0.0, p), 2), round(inversion_voltage(1.0, 4.0, p), 2)
+    (7.93, 11.1)
     """
     emf = p[3] * p[4] * wheel_speed
     return clip(p[0] * motor_current_command(tau_cmd, p) + emf, p[6])

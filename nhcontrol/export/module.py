@@ -118,6 +118,17 @@ def export_spec(controller="bsmc", estimator="hgo", sample_time=1e-3, discretiza
         An unsupported controller or estimator, a sample time beyond the largest
         stable one of the discretization, gains that fail the Hurwitz check or the
         paper's conditions C1 to C3, or any setting :func:`nhcontrol.resolve` refuses.
+
+    Examples
+    --------
+    >>> from nhcontrol.export.module import export_spec
+    >>> spec = export_spec(estimator="sta")
+    >>> spec.discretization, spec.sample_time
+    ('implicit', 0.001)
+    >>> export_spec(reference="posture", gains={"gamma1": 0.3})
+    Traceback (most recent call last):
+    ...
+    nhcontrol.export.module.ExportError: condition C2 violated: ...
     """
     from ..spec import resolve
     if controller not in SUPPORTED_CONTROLLERS or estimator not in SUPPORTED_ESTIMATORS:

@@ -74,6 +74,20 @@ class Firmware:
         The shared library (:func:`compile_shared`).
     export : CExport
         What it was generated from (sizes of the context, precision, drive).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> import nhcontrol
+    >>> from nhcontrol.export.pil import Firmware, compile_shared
+    >>> out = tempfile.mkdtemp()
+    >>> mod = nhcontrol.export_c(out=out, sequence_seconds=0)
+    >>> fw = Firmware(compile_shared(out, "double"), mod)
+    >>> fw.init(mod.spec.xhat0)
+    >>> ref = fw.reference(0.0)
+    >>> tau = fw.step(0.0, mod.spec.x0, True, ref)
+    >>> abs(tau[0]) <= 40.0 and fw.ctx.steps == 1
+    True
     """
 
     def __init__(self, library, export):
@@ -291,6 +305,19 @@ def float_deviation(tau, want, bound: float, tolerance: float = FLOAT_TOLERANCE)
         ``switches`` (the samples set apart), ``beyond`` (the samples whose |Δτ| /
         bound exceeds ``tolerance``: all among those set apart when ``max`` is within
         it) and ``samples``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from nhcontrol.export.pil import float_deviation
+    >>> want = np.zeros((6, 2))
+    >>> want[3:, 0] = 40.0
+    >>> want[:3, 0] = -40.0  # a switch between the bounds at sample 3
+    >>> tau = want + 1e-3
+    >>> tau[2, 0] = 40.0     # one sample early
+    >>> d = float_deviation(tau, want, 40.0)
+    >>> d["raw"], d["max"], d["switches"]
+    (2.0, 2.5e-05, 5)
     """
     tau, want = np.asarray(tau, float), np.asarray(want, float)
     jump = np.zeros(len(want), bool)
