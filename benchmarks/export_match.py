@@ -112,11 +112,12 @@ def main(seconds: float = 10.0) -> str:
                 host = host_float(folder)
                 seq = np.loadtxt(folder / "sequence.csv", delimiter=",", skiprows=1)
                 o, im, st = m4["object"], m4["image"], m4["stack"]
+                libm = m4["image_stack"]["worst"]
                 replay = float_deviation(arm[:, 1:3], seq[:, 7:9], bound, 1.0)
                 loop = arm_closed_loop(folder, f)
                 arm_rows.append(
                     f"| {label} | {o['text']} | {o['data']} | {o['bss']} | {im['text']} / "
-                    f"{im['data']} / {im['bss']} | {st['frame']} | {st['worst']} | "
+                    f"{im['data']} / {im['bss']} | {st['frame']} | {st['worst']} | {libm} | "
                     f"{np.max(np.abs(arm[:, 1:3] - host[:, 1:3])):.3g} | "
                     f"{replay['max']:.2e} | {loop:.3g} |")
                 m4_command = m4["command"]
@@ -155,8 +156,13 @@ def main(seconds: float = 10.0) -> str:
             "double ones, so it drifts more than in the closed loop).",
             "",
             "| case | text | data | bss | image | nhc_step frame | worst stack | "
-            "qemu vs host float | replay vs Python / bound | qemu closed loop vs host |",
-            "|---|---|---|---|---|---|---|---|---|---|", *arm_rows, "",
+            "worst stack with libm | qemu vs host float | replay vs Python / bound | "
+            "qemu closed loop vs host |",
+            "|---|---|---|---|---|---|---|---|---|---|---|", *arm_rows, "",
+            "Worst stack with libm: the same chain in the linked image, newlib's functions "
+            "included, from the prologues of `arm-none-eabi-objdump -d` "
+            "(`nhcontrol.export.arm.image_stack`; sinf/cosf's argument reduction, "
+            "`__kernel_rem_pio2f`, has the largest frame).", "",
             f"The last column: the {seconds:g} s closed loop with the example under "
             "`qemu-arm --serve` as the controller (`nhcontrol.export.arm.ServedFirmware`), "
             "max |Δτ| [N m] against the host float build's closed loop.", ""]

@@ -61,6 +61,11 @@ def test_cortex_m4_build_sizes_and_stack(float_module):
     st = r["stack"]
     assert st["path"][0] == "nhc_step" and st["worst"] >= st["frame"] > 0
     assert st["worst"] < 4096  # a small MCU's task stack
+    # the image's prologues give gcc's own frame for nhc_step, and with newlib's libm
+    # (its argument reduction's buffers) the worst case only grows
+    im = r["image_stack"]
+    assert im["frame"] == st["frame"] and im["worst"] >= st["worst"]
+    assert im["path"][:len(st["path"])] == st["path"] or im["worst"] > st["worst"]
     assert set(st["external"]) <= {"sinf", "cosf", "ceilf", "atan2f", "sqrtf", "tanhf",
                                    "sinhf", "log1pf", "logf", "expf", "fabsf"}
 

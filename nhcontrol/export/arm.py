@@ -20,8 +20,8 @@ from pathlib import Path
 
 from .pil import CFLAGS, FLOAT_FLAGS
 
-__all__ = ["M4_FLAGS", "cortex_m4", "arm_linux_example", "stack_usage", "tools_missing",
-           "ServedFirmware"]
+__all__ = ["M4_FLAGS", "cortex_m4", "arm_linux_example", "arm_linux_build", "stack_usage",
+           "image_stack", "tools_missing", "ServedFirmware"]
 
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os")
 _WARN = tuple(f for f in CFLAGS if f != "-O2")
@@ -86,6 +86,55 @@ def stack_usage(ci_text: str, root: str = "nhc_step") -> dict:
             "path": [p.split(":")[-1] for p in path], "external": sorted(external)}
 
 
+def image_stack(disassembly: str, root: str = "nhc_step") -> dict:
+    """The worst-case stack of ``root`` in a linked image, the C library included.
+
+    From ``arm-none-eabi-objdump -d``: each function's frame is what its prologue
+    reserves (``push``/``stmdb sp!``, ``vpush``, ``sub sp, #N``: the code allocates nothing
+    else), its callees are its ``bl`` and tail ``b`` targets; the worst case is the
+    deepest chain. An estimate from the prologues, where gcc's ``-fstack-usage`` does
+    not reach (newlib's libm is not built with it).
+
+    Returns ``frame`` (root's own), ``worst`` [bytes] and ``path`` (its functions).
+    """
+    frames, calls = {}, {}
+    for chunk in re.split(r"\n(?=[0-9a-f]{8} <)", disassembly):
+        m = re.match(r"[0-9a-f]{8} <([^>]+)>:", chunk)
+        if not m:
+            continue
+        name, frame = m.group(1), 0
+        for line in chunk.splitlines()[1:16]:
+            p = re.search(r"\t(?:push(?:\.w)?|stmdb(?:\.w)?\s+sp!,)\s+\{([^}]*)\}", line)
+            if p:
+                frame += 4 * len([r for r in p.group(1).split(",") if r.strip()])
+            v = re.search(r"\tvpush\s+\{([^}]*)\}", line)
+            if v:
+                for kind, a, b in re.findall(r"([sd])(\d+)(?:-[sd](\d+))?", v.group(1)):
+                    n = int(b) - int(a) + 1 if b else 1
+                    frame += 4 * n * (2 if kind == "d" else 1)
+            sub = re.search(r"\tsub(?:\.w)?\s+sp, (?:sp, )?#(\d+)", line)
+            if sub:
+                frame += int(sub.group(1))
+        frames[name] = frame
+        calls[name] = (set(re.findall(r"\tbl\s+[0-9a-f]+ <([^>+]+)>", chunk))
+                       | set(re.findall(r"\tb(?:\.w)?\s+[0-9a-f]+ <([^>+]+)>", chunk))) - {name}
+
+    def deepest(node, seen):
+        best, path = 0, []
+        for callee in calls.get(node, ()):
+            if callee in seen or callee not in frames:
+                continue
+            d, p = deepest(callee, seen | {callee})
+            if d > best:
+                best, path = d, p
+        return frames[node] + best, [node, *path]
+
+    if root not in frames:
+        raise ValueError(f"{root} is not in the image")
+    worst, path = deepest(root, {root})
+    return {"frame": frames[root], "worst": worst, "path": path}
+
+
 def _size(tool, obj) -> dict:
     out = _run([tool, obj]).stdout.splitlines()[-1].split()
     return {"text": int(out[0]), "data": int(out[1]), "bss": int(out[2])}
@@ -113,7 +162,9 @@ def cortex_m4(folder, work=None) -> dict:
     dict
         ``object``: text, data, bss of ``nhcontrol_ctrl.o``; ``image``: those of a
         bare image (a stub main calling every function, newlib's libm linked);
-        ``stack``: :func:`stack_usage` of ``nhc_step``; ``command``: the compile line.
+        ``stack``: :func:`stack_usage` of ``nhc_step``; ``image_stack``:
+        :func:`image_stack` of the image (newlib's functions included); ``command``:
+        the compile line.
     """
     folder = Path(folder)
     work = Path(work) if work is not None else folder / "m4"
@@ -128,9 +179,10 @@ def cortex_m4(folder, work=None) -> dict:
     image = work / "image.elf"
     _run(["arm-none-eabi-gcc", *_WARN, *FLOAT_FLAGS, *M4_FLAGS, "--specs=nosys.specs",
           f"-I{folder}", stub, folder / "nhcontrol_ctrl.c", "-o", image, "-lm"], cwd=work)
+    dis = _run(["arm-none-eabi-objdump", "-d", image]).stdout
     return {"object": _size("arm-none-eabi-size", obj),
             "image": _size("arm-none-eabi-size", image),
-            "stack": stack_usage(ci),
+            "stack": stack_usage(ci), "image_stack": image_stack(dis),
             "command": " ".join(str(c) for c in cmd[:-4]) + " -c nhcontrol_ctrl.c"}
 
 
