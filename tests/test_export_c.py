@@ -173,11 +173,13 @@ def _string(x):
 
 
 def test_translator_refuses_with_function_and_line():
-    for fn, what in ((_unsupported, "ListComp"), (_string, "not a number")):
+    import inspect
+    for fn, what, offset in ((_unsupported, "ListComp", 2), (_string, "not a number", 2)):
         with pytest.raises(TranslationError) as err:
             CModule().function(fn, (REAL,))
         msg = str(err.value)
-        assert fn.__name__ in msg and "test_export_c.py:" in msg and what in msg
+        line = inspect.getsourcelines(fn.py_func)[1] + offset  # the offending line
+        assert fn.__name__ in msg and f"test_export_c.py:{line})" in msg and what in msg
         assert "\n" not in msg
 
 
@@ -401,3 +403,13 @@ def test_cli_exports_and_refuses(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("nhcontrol export: error:") and "\n" not in err
         assert not bad.exists()
+
+
+@pytest.mark.parametrize("name", ["cgen", "module", "pil", "arm", "drive"])
+def test_module_examples(name):
+    """The Examples of the export's modules run as written."""
+    import doctest
+    import importlib
+    module = importlib.import_module(f"nhcontrol.export.{name}")
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -47,6 +47,7 @@ import inspect
 import math
 import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numba.core.dispatcher import Dispatcher
@@ -130,7 +131,14 @@ lrint round lround fdim fmax fmin fma scalbn ilogb errno""".split()) | frozenset
 
 
 def c_literal(value, precision: str = "double") -> str:
-    """A C literal of the real ``value`` in ``precision`` (``INFINITY``, ``NAN`` as macros)."""
+    """A C literal of the real ``value`` in ``precision`` (infinities and NaN as macros).
+
+    Examples
+    --------
+    >>> from nhcontrol.export.cgen import c_literal
+    >>> c_literal(0.1), c_literal(0.1, "float"), c_literal(2.0), c_literal(float("inf"))
+    ('0.1', '0.100000001f', '2.0', 'HUGE_VAL')
+    """
     v = float(value)
     if math.isnan(v):
         return "((nhc_real)NAN)"
@@ -259,7 +267,10 @@ class CModule:
             if spec is None:
                 cname = self._cname(py)
                 spec = _Spec(cname, gen.result, frozenset(gen.written), "")
-                spec.text = gen.signature_text(cname) + " {\n" + body + "}\n"
+                where = (f"{Path(filename).name}:{lineno + node.lineno}"
+                         if py not in self.sources else "generated source")
+                spec.text = (f"/* {_label(py)} ({where}) */\n"
+                             + gen.signature_text(cname) + " {\n" + body + "}\n")
                 self._texts[dedupe] = spec
                 self._order.append(spec.text)
             self._specs[key] = spec
@@ -298,7 +309,7 @@ class CModule:
         if node.name != py.__name__ and py.__name__ not in ("<lambda>",):
             named = [n for n in funcs if n.name == py.__name__]
             node = named[0] if named else node
-        return node, lineno - node.lineno, filename
+        return node, lineno - 1, filename  # co_firstlineno: the source's first line
 
     def _helper_text(self) -> list[str]:
         out = []
