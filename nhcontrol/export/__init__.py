@@ -8,8 +8,8 @@ processor-in-the-loop figures.
 
 from .cgen import CModule, TranslationError
 from .module import (
-    SUPPORTED_CONTROLLERS,
-    SUPPORTED_ESTIMATORS,
+    supported_controllers,
+    supported_estimators,
     CExport,
     ExportError,
     build_module,
@@ -18,4 +18,5 @@ from .module import (
 )
 
 __all__ = ["export_c", "export_spec", "build_module", "CExport", "ExportError", "CModule",
-           "TranslationError", "SUPPORTED_CONTROLLERS", "SUPPORTED_ESTIMATORS"]
+           "TranslationError", "supported_controllers",
+           "supported_estimators"]

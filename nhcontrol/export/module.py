@@ -30,11 +30,32 @@ from ..blocks.references import REF_SIGNALS
 from ..exceptions import ConditionWarning
 from .cgen import REAL, Arr, CModule, TranslationError, c_literal
 
-__all__ = ["export_c", "ExportError", "SUPPORTED_CONTROLLERS", "SUPPORTED_ESTIMATORS",
+__all__ = ["export_c", "ExportError", "supported_controllers", "supported_estimators",
            "build_module", "CExport", "FIRMWARE_BLOCKS", "MODULE_FILES"]
 
-SUPPORTED_CONTROLLERS = ("bsmc", "backstepping")
-SUPPORTED_ESTIMATORS = ("hgo", "ehgo", "sta")
+
+
+def supported_controllers() -> tuple[str, ...]:
+    """The registered controllers the export takes: every one (its kernels must be in
+    the translator's subset, :mod:`nhcontrol.export.cgen`, or the export says where not)."""
+    from ..registry import CONTROLLERS
+    return tuple(CONTROLLERS)
+
+
+def supported_estimators() -> tuple[str, ...]:
+    """The registered estimators the export takes: those that read the measured pose and
+    have discrete-time forms of continuous kernels (``EstimatorEntry.forms``). A block
+    discrete by nature (the EKF, odometry) is NumPy code, outside the translator's subset.
+
+    Examples
+    --------
+    >>> from nhcontrol.export.module import supported_estimators
+    >>> supported_estimators()
+    ('hgo', 'ehgo', 'sta')
+    """
+    from ..registry import ESTIMATORS
+    return tuple(n for n, e in ESTIMATORS.items() if e.measures and e.forms and not e.discrete)
+
 #: The loop's blocks that run on the robot's processor, in the loop's order.
 FIRMWARE_BLOCKS = ("estimator", "controller", "delay")
 #: What a module's result set holds.
@@ -103,8 +124,8 @@ def _fail(msg):
 
 
 def _supported_line() -> str:
-    return (f"supported: controllers {', '.join(SUPPORTED_CONTROLLERS)} with estimators "
-            f"{', '.join(SUPPORTED_ESTIMATORS)}")
+    return (f"supported: controllers {', '.join(supported_controllers())} with estimators "
+            f"{', '.join(supported_estimators())}")
 
 
 def export_spec(controller="bsmc", estimator="hgo", sample_time=1e-3, discretization=None,
@@ -131,8 +152,8 @@ def export_spec(controller="bsmc", estimator="hgo", sample_time=1e-3, discretiza
     nhcontrol.export.module.ExportError: condition C2 violated: ...
     """
     from ..spec import resolve
-    if controller not in SUPPORTED_CONTROLLERS or estimator not in SUPPORTED_ESTIMATORS:
-        what = (f"controller {controller!r}" if controller not in SUPPORTED_CONTROLLERS
+    if controller not in supported_controllers() or estimator not in supported_estimators():
+        what = (f"controller {controller!r}" if controller not in supported_controllers()
                 else f"estimator {estimator!r}")
         _fail(f"the C export does not support the {what}; {_supported_line()}")
     if sample_time is None:
