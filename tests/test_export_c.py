@@ -294,20 +294,28 @@ def test_reference_functions_match_the_reference_block(tmp_path_factory):
         np.testing.assert_allclose(fw.reference(t), want, rtol=1e-15, atol=1e-15)
 
 
-def test_drive_voltage_is_the_actuators(rng):
-    """The exported voltage law equals the one inside the actuator's armature rhs."""
-    from nhcontrol.blocks.actuators import XL430_W250, motor_inversion_rhs
-    from nhcontrol.export.drive import inversion_voltage
-    p = np.array([getattr(XL430_W250, n) for n in
-                  ("R", "La", "kt", "ke", "N", "eta", "V_max", "i_max", "wc")])
+def test_drive_voltage_is_the_closed_form_and_drives_the_armature(rng):
+    """The one voltage law (the actuator's, which firmware exports) against its closed form,
+    V = sat_Vmax(R sat_imax(τ / (η N kt)) + ke N ϖ), and the armature derivative it drives."""
+    from nhcontrol.blocks.actuators import (
+        MOTOR_NAMES,
+        XL430_W250,
+        inversion_voltage,
+        motor_inversion_rhs,
+    )
+    m = XL430_W250
+    p = np.array([getattr(m, n) for n in MOTOR_NAMES])
     for _ in range(200):
         x = rng.normal(size=2)
         u = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-8, 8, 2)])
         d = motor_inversion_rhs(0.0, x, u, p)
         for j in range(2):
-            emf = p[3] * p[4] * u[2 + j]
+            i_cmd = np.clip(u[j] / (m.eta * m.N * m.kt), -m.i_max, m.i_max)
+            want = np.clip(m.R * i_cmd + m.ke * m.N * u[2 + j], -m.V_max, m.V_max)
             v = inversion_voltage(u[j], u[2 + j], p)
-            assert d[j] == (v - p[0] * x[j] - emf) / p[1]
+            assert v == pytest.approx(want, rel=1e-14, abs=1e-14)
+            assert d[j] == pytest.approx((v - m.R * x[j] - m.ke * m.N * u[2 + j]) / m.La,
+                                         rel=1e-12)
 
 
 def test_module_writes_and_replaces_a_result_set(tmp_path):

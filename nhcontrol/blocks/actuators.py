@@ -35,7 +35,7 @@ from .compiled import BlockKernels, compiled_block, finite_positive
 
 __all__ = ["ACTUATOR_INPUTS", "ACTUATOR_OUTPUTS", "APPLIED_TORQUE", "ACT_PREFIX",
            "DCMotorParameters", "XL430_W250", "torque_lag", "rate_limiter", "dc_motor",
-           "actuator_block", "check_actuator"]
+           "actuator_block", "check_actuator", "inversion_voltage", "MOTOR_NAMES"]
 
 ACTUATOR_INPUTS = ("tau_r", "tau_l", "omega_r", "omega_l")
 ACTUATOR_OUTPUTS = ("tau_act_r", "tau_act_l")
@@ -86,13 +86,33 @@ def motor_current_command(tau_cmd, p):
 
 
 @kernel
+def inversion_voltage(tau_cmd, wheel_speed, p):
+    """Supply voltage of the ``"inversion"`` drive for one wheel [V]: sat(R icmd + ke N ϖ).
+
+    The drive law firmware runs (:mod:`nhcontrol.export`); ``wheel_speed`` ϖ [rad/s],
+    ``p`` the motor's kernel vector (:data:`MOTOR_NAMES`).
+
+    Examples
+    --------
+    The XL430-W250 at rest: 1 N m needs R / (η N kt) = 7.9 V; at 4 rad/s the back-EMF
+    adds ke N ϖ, and the supply caps it at 11.1 V:
+
+    >>> import numpy as np
+    >>> from nhcontrol.blocks.actuators import MOTOR_NAMES, XL430_W250, inversion_voltage
+    >>> p = np.array([getattr(XL430_W250, n) for n in MOTOR_NAMES])
+    >>> round(inversion_voltage(1.0, 0.0, p), 2), round(inversion_voltage(1.0, 4.0, p), 2)
+    (7.93, 11.1)
+    """
+    return clip(p[0] * motor_current_command(tau_cmd, p) + p[3] * p[4] * wheel_speed, p[6])
+
+
+@kernel
 def motor_inversion_rhs(t, x, u, p):
     """Armature currents under the static inversion V = R icmd + ke N ω (x = [ir, il])."""
     out = np.empty(2)
     for j in range(2):
-        emf = p[3] * p[4] * u[2 + j]
-        volts = clip(p[0] * motor_current_command(u[j], p) + emf, p[6])
-        out[j] = (volts - p[0] * x[j] - emf) / p[1]
+        volts = inversion_voltage(u[j], u[2 + j], p)
+        out[j] = (volts - p[0] * x[j] - p[3] * p[4] * u[2 + j]) / p[1]
     return out
 
 
