@@ -31,7 +31,7 @@ TUNED = HERE / "tuned"
 ROOT = HERE.parent
 #: The docs page of the goals and its figures (each goal's history.png).
 PAGE = ROOT / "docs" / "tuning_goals.md"
-FIGURES = ROOT / "docs" / "figures" / "tuning"
+FIGURES = ROOT / "docs" / "img" / "tuning"  # a benchmark's figures, as img/work_precision.png
 
 #: Controller gains only: a goal that fixes the paper's observer tunes no ε.
 BSMC_GAINS = ["k1", "k3", "k4", "gamma1", "gamma2", "mu1", "mu2", "delta"]
@@ -214,7 +214,7 @@ def _page(rows) -> str:
                "Written by `python benchmarks/tune_goals.py`. ", ""), ""]
     for name, r in rows.items():
         out += [f"## `{name}`", "", r["asks"] + ".", "", "```bash", r["command"], "```", "",
-                f"```{{figure}} figures/tuning/{name}_history.png", f":alt: {name}: history",
+                f"```{{figure}} img/tuning/{name}_history.png", f":alt: {name}: history",
                 ":width: 80%", "",
                 f"The study's cost per trial, the best so far and the rejections by "
                 f"constraint; `{r['command']}`, {r.get('date', '')}.", "```", ""]
