@@ -121,10 +121,10 @@ def test_the_cost_is_the_percentile_of_a_montecarlo_run_on_the_same_draws(tmp_pa
 
 def test_with_noise_each_draw_has_its_own_noise_seed():
     """Draw i of a noisy loop is the draw of the same parameters and phase with the noise
-    seed draw_noise_seed(noise seed, i): montecarlo(noise_per_draw=True)'s draws; with
+    seed noise_seed_of(noise seed, i): montecarlo(noise_per_draw=True)'s draws; with
     noise_per_draw=False every draw has the noise seed's one sequence, as montecarlo's."""
+    from nhcontrol.montecarlo import noise_seed_of
     from nhcontrol.tuning import evaluate
-    from nhcontrol.tuning.cost import draw_noise_seed
 
     spec = nhcontrol.resolve("posture", estimator="hgo", noise=1e-3, t_final=2.0,
                              uncertainty=0.0)
@@ -132,7 +132,7 @@ def test_with_noise_each_draw_has_its_own_noise_seed():
     shared = evaluate(spec, 3, seed=2, uncertainty=0.2, noise_per_draw=False)
     assert not np.array_equal(own.table["chattering"], shared.table["chattering"])
     for i in range(3):
-        alone = evaluate(spec.replace(seed=draw_noise_seed(0, i)), 3, seed=2, uncertainty=0.2,
+        alone = evaluate(spec.replace(seed=noise_seed_of(0, i)), 3, seed=2, uncertainty=0.2,
                          noise_per_draw=False)
         assert own.table["chattering"][i] == alone.table["chattering"][i]
     kwargs = dict(seed=2, noise=1e-3, t_final=2.0, workers=1, progress=False)
@@ -393,37 +393,17 @@ def test_the_draws_run_on_any_executor_with_the_same_costs():
     assert [r["cost"] for r in dask.trials] == costs
 
 
-def _body_drive():
-    """An asymmetric differential drive with a caster (2 % radius mismatch), from its
-    J, S, Q, M, V, B only: defined here, as a user would."""
-    import sympy as sp
-
-    from nhcontrol.systems.nonholonomic import NonholonomicSystem
-    x, y, th = sp.symbols("x y theta", real=True)
-    xd, yd, thd = sp.symbols("x_dot y_dot theta_dot", real=True)
-    mass, inertia, rho_r, rho_l, b, c_o = params = sp.symbols(
-        "M_b J_b rho_r rho_l b c_o", positive=True)
-    c, s = sp.cos(th), sp.sin(th)
-    return NonholonomicSystem(
-        q=(x, y, th), qdot=(xd, yd, thd),
-        J=[[s, -c, 0]], S=[[c, 0], [s, 0], [0, 1]], Q=sp.eye(2),
-        M=[[mass, 0, mass * c_o * s], [0, mass, -mass * c_o * c],
-           [mass * c_o * s, -mass * c_o * c, inertia]],
-        V=[[0, 0, mass * c_o * thd * c], [0, 0, mass * c_o * thd * s], [0, 0, 0]],
-        B=sp.Matrix([[c / rho_r, c / rho_l], [s / rho_r, s / rho_l], [b / rho_r, -b / rho_l]]),
-        params=params, varpi=sp.symbols("u_fwd u_rot", real=True),
-        outputs=[th, x * c + y * s], internal=[x * s - y * c],
-        nominal=np.array([4.0, 0.3, 0.06, 0.0612, 0.16, 0.04]), name="tune test drive")
-
-
 @pytest.mark.slow
 def test_a_derived_system_defined_here_is_tuned_end_to_end():
-    """The issue's user system: with the paper's posture gains its draws stall or fail;
+    """The issue's user system (the body drive that test_user_system.py defines from its
+    J, S, Q, M, V, B only): with the paper's posture gains its draws stall or fail;
     tuning γ1 and μ1 gives gains that finish every held-out draw, closer to the goal."""
+    from test_user_system import body_drive
+
     from nhcontrol.blocks.derived import derived_system
     from nhcontrol.registry import SYSTEMS
 
-    nhcontrol.register_system(derived_system("tune_test_drive", _body_drive,
+    nhcontrol.register_system(derived_system("tune_test_drive", body_drive,
                                              ofb_tau_max=20.0), replace=True)
     try:
         res = nhcontrol.tune("posture", system="tune_test_drive", trials=12, draws=3,

@@ -4,7 +4,7 @@ A trial runs the loop with its gains on M draws. Draw i is the Monte Carlo
 draw of :mod:`nhcontrol.montecarlo`: ``SeedSequence(seed, spawn_key=(i,))``
 gives the true parameters (uniform within ±F of nominal) and the
 disturbance's phase. Where the loop has a seeded signal (measurement noise,
-pose dropouts), draw i also has its own noise seed, :func:`draw_noise_seed`
+pose dropouts), draw i also has its own noise seed, :func:`nhcontrol.montecarlo.noise_seed_of`
 of the evaluation's noise seed and i, as ``montecarlo(noise_per_draw=True)``
 (``noise_per_draw=False``: one sequence, the noise seed's, for every draw).
 Every trial sees the same draws, so trials differ by their gains alone
@@ -59,7 +59,7 @@ from ..run import RUN_DEFAULTS, run
 from ..simulate import build
 
 __all__ = ["Evaluation", "evaluate", "robust_cost", "OBJECTIVES", "MOTOR_COLUMNS",
-           "default_error", "transient_of", "draw_noise_seed"]
+           "default_error", "transient_of"]
 
 #: The objectives of a multi-objective study and the metric each is the percentile of.
 OBJECTIVES = {"error": None, "effort": "effort_abs", "chattering": "chattering",
@@ -70,19 +70,6 @@ MOTOR_COLUMNS = ("max_current_demand", "max_voltage_demand", "current_saturation
                  "voltage_saturation")
 #: Relative slack of the motor limits (the drive's own clipping lands exactly on them).
 MOTOR_SLACK = 1e-9
-
-
-def draw_noise_seed(noise_seed: int, index: int) -> int:
-    """The noise seed of draw ``index``: :func:`nhcontrol.montecarlo.noise_seed_of`'s, so
-    ``montecarlo(..., noise_per_draw=True)`` runs the same draws.
-
-    Examples
-    --------
-    >>> from nhcontrol.tuning.cost import draw_noise_seed
-    >>> draw_noise_seed(0, 0) == draw_noise_seed(0, 0) != draw_noise_seed(0, 1)
-    True
-    """
-    return noise_seed_of(int(noise_seed), int(index))
 
 
 def _seeded(spec) -> bool:
@@ -251,7 +238,7 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         Start of the "after transient" window [s] (default :func:`transient_of`).
     noise_per_draw : bool
         With measurement noise or dropouts, draw i's noise seed is
-        :func:`draw_noise_seed` of ``spec.seed`` and i (default); False: every
+        :func:`~nhcontrol.montecarlo.noise_seed_of` of ``spec.seed`` and i (default); False: every
         draw sees the sequence of ``spec.seed``.
 
     Returns
@@ -284,7 +271,7 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         # python-control's loop: one loop per draw, with the draw's noise seed
         tasks = []
         for i in range(draws):
-            s = spec.replace(seed=draw_noise_seed(spec.seed, i))
+            s = spec.replace(seed=noise_seed_of(spec.seed, i))
             tasks += _draw_tasks(_base(s, executor)[0], s, [i], seed, uncertainty, chunk_size,
                                  timepts, tol, transient)
     else:

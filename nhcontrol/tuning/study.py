@@ -566,7 +566,7 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
         Seed of the measurement noise of the tuning draws.
     noise_per_draw : bool
         With measurement noise (or pose dropouts), each draw has its own noise
-        seed (:func:`~nhcontrol.tuning.cost.draw_noise_seed` of ``noise_seed``
+        seed (:func:`~nhcontrol.montecarlo.noise_seed_of` of ``noise_seed``
         and its index; the default); False: every draw sees ``noise_seed``'s
         sequence, as :func:`nhcontrol.montecarlo`.
     space : mapping or iterable, optional
