@@ -556,8 +556,11 @@ def stored_study(tmp_path_factory):
 
 
 def _snapshot(out):
+    """The result set's files. The database is compared by its trials instead: its bytes,
+    and SQLite's -wal and -shm files, which exist while any connection (this test's own
+    reader included) is open, change without any trial changing."""
     return {p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.is_file()
-            and p.name != "study.db"}
+            and not p.name.startswith("study.db")}
 
 
 @pytest.mark.parametrize("extra, message", BAD, ids=[" ".join(b[0]) for b in BAD])
