@@ -26,6 +26,7 @@ import math
 import os
 import socket
 import time
+from contextlib import contextmanager
 
 from ..checks import number, whole
 from ..checks import seed as check_seed
@@ -71,32 +72,6 @@ ERROR_METRICS = ("final_position_error", "max_position_error", "rms_position_err
 
 
 # ----------------------------------------------------------------------- tune
-
-def _check_weights(weights) -> dict:
-    weights = dict(weights or {})
-    unknown = sorted(set(weights) - {"effort", "chattering"})
-    if unknown:
-        raise ParameterError(f"unknown cost weight(s) {unknown}; the weights: effort, "
-                             f"chattering")
-    out = {}
-    for k in ("effort", "chattering"):
-        v = weights.get(k, 0.0)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or v < 0:
-            raise ParameterError(f"cost weight {k} must be a finite number >= 0, got {v!r}")
-        out[k] = float(v)
-    return out
-
-
-def _check_objectives(objectives) -> list[str]:
-    if isinstance(objectives, str):
-        objectives = [o.strip() for o in objectives.split(",")]
-    objectives = list(objectives or ["error"])
-    bad = [o for o in objectives if o not in OBJECTIVES]
-    if bad or not objectives or len(set(objectives)) != len(objectives):
-        raise ParameterError(f"objectives must be distinct names of {', '.join(OBJECTIVES)}, "
-                             f"got {','.join(map(str, objectives))!r}")
-    return objectives
 
 def tune(reference=None, *, system=None, controller=None, estimator=None, robot=None,
          trials: int = 50, draws: int = 20, seed: int = 0, uncertainty: float = 0.2,
@@ -235,6 +210,62 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
     uncertainty = number("uncertainty", uncertainty, lambda v: 0 <= v < 1,
                          "a relative half-width in [0, 1)")
     percentile = number("percentile", percentile, lambda v: 0 < v <= 100, "in (0, 100]")
+    weights, objectives, kind = _check_cost(weights, objectives, sampler)
+    holdout_seed, holdout_draws, recheck, recheck_draws, recheck_seed = _check_other_draws(
+        seed, draws, holdout_seed, holdout_draws, recheck, recheck_draws)
+    if not isinstance(study, str) or not study.strip():
+        raise ParameterError(f"study must be a name, got {study!r}")
+    name = study.strip()
+    if workers is not None:
+        workers = whole("workers", workers, 1)
+    constraints = _check_constraints(constraints)
+
+    spec_of = _loop(settings, noise_seed, reference=reference, system=system,
+                    controller=controller, estimator=estimator, robot=robot)
+    base = spec_of(None, None)
+    space = search_space(base, space)
+    error = _check_error(error, base)
+    refusal = analysis_refusal_of(base)
+    if constraints.margins and refusal is not None:
+        raise ParameterError(f"{', '.join(f'min_{k}' for k in constraints.margins)} cannot "
+                             f"apply: {refusal}")
+
+    url = storage_url(storage, out)
+    _prepare_out(out, storage)
+    record = settings_record(base, space, dict(
+        trials=trials, draws=draws, seed=seed, noise_seed=noise_seed,
+        noise_per_draw=bool(noise_per_draw), uncertainty=uncertainty,
+        error=error, percentile=percentile, weights=weights, objectives=objectives,
+        constraints=constraints.record(), sampler=kind))
+    storage_obj = open_storage(url)
+    baseline_params = space.baseline_params() if space.baseline_inside() else None
+    with _result_set(out, len(objectives) > 1) as rs:
+        the_study = open_study(storage_obj, url, name, record, ["minimize"] * len(objectives),
+                               reseeded_sampler(kind, seed), baseline_params)
+        worker = _worker_of(the_study)
+        with _draws_runner(executor, workers, noise_per_draw) as draws_of:
+            limits, baseline_eval = _limits(constraints, base, draws, seed, uncertainty,
+                                            draws_of, error, percentile, weights)
+            objective = _objective(spec_of, base, space, constraints, refusal is None, draws,
+                                   seed, uncertainty, draws_of, error, percentile, weights,
+                                   objectives, limits, worker)
+            _optimize(the_study, objective, trials, progress, len(objectives) > 1)
+            chosen = _recheck(the_study, space, spec_of, objectives, recheck, recheck_draws,
+                              recheck_seed, noise_seed + 2, uncertainty, draws_of, error,
+                              percentile, weights, limits, constraints)
+            result = _result(the_study, base, space, spec_of, objectives, error, percentile,
+                             weights, draws, seed, noise_seed, holdout_seed, holdout_draws,
+                             uncertainty, draws_of, constraints, refusal, record, url,
+                             name, kind, trials, baseline_eval, command, start, chosen)
+        if rs is not None:
+            result.write_into(rs)
+    return result
+
+
+# ------------------------------------------------------------- tune's steps
+
+def _check_cost(weights, objectives, sampler: str) -> tuple[dict, list[str], str]:
+    """The cost's weights, the objectives, and the sampler's kind for them."""
     weights = _check_weights(weights)
     objectives = _check_objectives(objectives)
     if len(objectives) > 1 and any(weights.values()):
@@ -242,7 +273,40 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
                              "each is its own percentile")
     if sampler not in SAMPLERS:
         raise ParameterError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
-    kind = sampler if len(objectives) == 1 else "nsga2"
+    return weights, objectives, sampler if len(objectives) == 1 else "nsga2"
+
+
+def _check_weights(weights) -> dict:
+    weights = dict(weights or {})
+    unknown = sorted(set(weights) - {"effort", "chattering"})
+    if unknown:
+        raise ParameterError(f"unknown cost weight(s) {unknown}; the weights: effort, "
+                             f"chattering")
+    out = {}
+    for k in ("effort", "chattering"):
+        v = weights.get(k, 0.0)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v < 0:
+            raise ParameterError(f"cost weight {k} must be a finite number >= 0, got {v!r}")
+        out[k] = float(v)
+    return out
+
+
+def _check_objectives(objectives) -> list[str]:
+    if isinstance(objectives, str):
+        objectives = [o.strip() for o in objectives.split(",")]
+    objectives = list(objectives or ["error"])
+    bad = [o for o in objectives if o not in OBJECTIVES]
+    if bad or not objectives or len(set(objectives)) != len(objectives):
+        raise ParameterError(f"objectives must be distinct names of {', '.join(OBJECTIVES)}, "
+                             f"got {','.join(map(str, objectives))!r}")
+    return objectives
+
+
+def _check_other_draws(seed: int, draws: int, holdout_seed, holdout_draws, recheck,
+                       recheck_draws) -> tuple[int, int, int, int, int]:
+    """The held-out and the recheck draws: ``(holdout_seed, holdout_draws, recheck,
+    recheck_draws, recheck_seed)``, each seed other than the tuning's."""
     holdout_seed = seed + 1 if holdout_seed is None else check_seed(holdout_seed,
                                                                      "holdout_seed")
     if holdout_seed == seed:
@@ -254,20 +318,24 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
     recheck_draws = draws if recheck_draws is None else whole(
         "recheck_draws", recheck_draws, 1, what="a whole number of draws >= 1")
     recheck_seed = next(k for k in range(seed + 2, seed + 5) if k not in (seed, holdout_seed))
-    if not isinstance(study, str) or not study.strip():
-        raise ParameterError(f"study must be a name, got {study!r}")
-    if workers is not None:
-        workers = whole("workers", workers, 1)
+    return holdout_seed, holdout_draws, recheck, recheck_draws, recheck_seed
+
+
+def _check_constraints(constraints) -> Constraints:
     if isinstance(constraints, dict):
         constraints = Constraints(**constraints)
     constraints = constraints or Constraints()
     if not isinstance(constraints, Constraints):
         raise ParameterError(f"constraints must be a Constraints or a dict, got "
                              f"{type(constraints).__name__}")
+    return constraints
 
+
+def _loop(settings: dict, noise_seed: int, **names):
+    """``spec_of(ctrl, est, noise=noise_seed)``: the loop of ``settings`` and the registered
+    ``names``, nominal (the draws perturb it), with these gains (None: the entry's)."""
     from ..spec import resolve
-    loop = dict(settings, reference=reference, system=system, controller=controller,
-                estimator=estimator, robot=robot)
+    loop = dict(settings, **names)
     for k in ("uncertainty", "seed"):
         if k in settings:
             raise ParameterError(f"{k} is the tuning's own argument (the draws'), not a loop "
@@ -281,75 +349,64 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
             given["estimator_gains"] = dict(est)
         return resolve(**given, uncertainty=0.0, seed=noise)
 
-    base = spec_of(None, None)
-    space = search_space(base, space)
+    return spec_of
+
+
+def _check_error(error: str | None, base) -> str:
     error = default_error(base) if error is None else error
     if error not in ERROR_METRICS:
         raise ParameterError(f"error must be one of {', '.join(ERROR_METRICS)}, got {error!r}")
-    refusal = analysis_refusal_of(base)
-    if constraints.margins and refusal is not None:
-        raise ParameterError(f"{', '.join(f'min_{k}' for k in constraints.margins)} cannot "
-                             f"apply: {refusal}")
+    return error
 
-    url = storage_url(storage, out)
-    if out is not None:
-        from ..io import check_out_dir
-        out_dir = check_out_dir(out)
-        if storage is None:
-            try:
-                out_dir.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise ParameterError(f"cannot make the output directory {str(out)!r}: "
-                                     f"{exc.strerror}") from None
-    record = settings_record(base, space, dict(
-        trials=trials, draws=draws, seed=seed, noise_seed=noise_seed,
-        noise_per_draw=bool(noise_per_draw), uncertainty=uncertainty,
-        error=error, percentile=percentile, weights=weights, objectives=objectives,
-        constraints=constraints.record(), sampler=kind))
-    storage_obj = open_storage(url)
-    baseline_params = space.baseline_params() if space.baseline_inside() else None
-    directions = ["minimize"] * len(objectives)
 
-    from contextlib import nullcontext
-
-    from ..io import result_set
-    names = list(TUNE_FILES) + (list(PARETO_FILES) if len(objectives) > 1 else [])
-    rs_context = result_set(out, command="tune", names=names) if out is not None \
-        else nullcontext()
-    with rs_context as rs:
-        the_study = open_study(storage_obj, url, study.strip(), record, directions,
-                               reseeded_sampler(kind, seed), baseline_params)
-        host = socket.gethostname()
-        worker = f"{host}:{os.getpid()}"
-        fail_stale(the_study, host)
-
-        own_pool = None
-        if executor is None and cpu_workers(workers) > 1:
-            from concurrent.futures import ThreadPoolExecutor
-            own_pool = ThreadPoolExecutor(max_workers=cpu_workers(workers))
-        draws_of = functools.partial(evaluate, executor=executor or own_pool,
-                                     noise_per_draw=noise_per_draw)
+def _prepare_out(out, storage) -> None:
+    """Check ``out`` for the result set; make it for the default storage, its ``study.db``."""
+    if out is None:
+        return
+    from ..io import check_out_dir
+    out_dir = check_out_dir(out)
+    if storage is None:
         try:
-            limits, baseline_eval = _limits(constraints, base, draws, seed, uncertainty,
-                                            draws_of, error, percentile, weights)
-            objective = _objective(spec_of, base, space, constraints, refusal is None, draws,
-                                   seed, uncertainty, draws_of, error, percentile, weights,
-                                   objectives, limits, worker)
-            _optimize(the_study, objective, trials, progress, len(objectives) > 1)
-            chosen = _recheck(the_study, space, spec_of, objectives, recheck, recheck_draws,
-                              recheck_seed, noise_seed + 2, uncertainty, draws_of, error,
-                              percentile, weights, limits, constraints)
-            result = _result(the_study, base, space, spec_of, objectives, error, percentile,
-                             weights, draws, seed, noise_seed, holdout_seed, holdout_draws,
-                             uncertainty, draws_of, constraints, refusal, record, url,
-                             study.strip(), kind, trials, baseline_eval, command, start,
-                             chosen)
-        finally:
-            if own_pool is not None:
-                own_pool.shutdown(cancel_futures=True)
-        if rs is not None:
-            result.write_into(rs)
-    return result
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"cannot make the output directory {str(out)!r}: "
+                                 f"{exc.strerror}") from None
+
+
+def _result_set(out, multi: bool):
+    """The result set of ``out`` for the tuning's files (a null context without ``out``)."""
+    if out is None:
+        from contextlib import nullcontext
+        return nullcontext()
+    from ..io import result_set
+    names = list(TUNE_FILES) + (list(PARETO_FILES) if multi else [])
+    return result_set(out, command="tune", names=names)
+
+
+def _worker_of(study) -> str:
+    """This worker's name, ``host:pid``, once the trials this host's dead workers left
+    running are failed."""
+    host = socket.gethostname()
+    worker = f"{host}:{os.getpid()}"
+    fail_stale(study, host)
+    return worker
+
+
+@contextmanager
+def _draws_runner(executor, workers, noise_per_draw: bool):
+    """``draws_of(spec, n, seed, uncertainty)``: a trial's draws on ``executor``, else on a
+    pool of ``workers`` threads of its own (shut down on leaving), else in this thread."""
+    own_pool = None
+    if executor is None and cpu_workers(workers) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        own_pool = ThreadPoolExecutor(max_workers=cpu_workers(workers))
+    try:
+        yield functools.partial(evaluate, executor=executor or own_pool,
+                                noise_per_draw=noise_per_draw)
+    finally:
+        if own_pool is not None:
+            own_pool.shutdown(cancel_futures=True)
+
 
 def _limits(c: Constraints, base, draws, seed, uncertainty, draws_of, error, q, weights):
     """The thresholds as numbers, the baseline's where asked (its tuning draws)."""
