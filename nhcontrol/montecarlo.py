@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import (
     BrokenExecutor,
     Executor,
@@ -75,8 +76,8 @@ from .simulate import build
 from .spec import resolve
 from .systems.wmr import WMRParameters
 
-__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "noise_seed_of", "run_chunk",
-           "PERCENTILES"]
+__all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "noise_seed_of", "draw_tasks",
+           "run_chunk", "ChunkTask", "ChunkResult", "PERCENTILES"]
 
 #: Percentiles reported in the summary.
 PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
@@ -102,7 +103,11 @@ def _draw(seed, index, uncertainty, nominal):
 
 @dataclass(frozen=True)
 class ChunkTask:
-    """Everything a worker needs for a run of draws (plain, picklable values)."""
+    """Everything a worker needs for a run of draws (plain, picklable values).
+
+    Made by :func:`draw_tasks`, run by :func:`run_chunk`: the one unit of work of
+    :func:`montecarlo` and of the tuner's :func:`nhcontrol.tuning.evaluate`.
+    """
 
     base: FastLoop
     indices: np.ndarray
@@ -123,6 +128,16 @@ class ChunkTask:
     #: (its index, its named params' count, its table for a seed).
     noise_seeds: np.ndarray | None = None
     reseed: tuple = ()
+    #: Keep each draw's traces (:data:`TRACE_SIGNALS` every ``trace_stride`` output
+    #: samples) in :attr:`ChunkResult.traces`. False: none are kept (the traces are
+    #: ``(draws, 4, 0)``, empty) and a failed run's outputs are not even computed.
+    keep_traces: bool = True
+    #: None, or ``extra_columns(outputs) -> dict``, called on each draw that finished
+    #: with its outputs (output name -> array on ``timepts``); what it returns joins the
+    #: draw's row after the metrics. It travels with the task, so it must pickle for a
+    #: process or cluster executor: a module-level function, or a ``functools.partial``
+    #: of one with picklable arguments.
+    extra_columns: Callable[[dict], dict] | None = None
 
 
 @dataclass
@@ -131,7 +146,9 @@ class ChunkResult:
 
     indices: np.ndarray
     rows: list
-    traces: np.ndarray  # (draws, 4 signals, coarse times): x, y, position error, heading error
+    #: (draws, 4 signals, coarse times): x, y, position error, heading error; (draws, 4, 0)
+    #: when the task keeps no traces.
+    traces: np.ndarray
 
 
 def _wrap(a):
@@ -155,21 +172,26 @@ def _reseeded(task: ChunkTask, noise_seed) -> FastLoop:
 
 def _one_draw(task: ChunkTask, plant: np.ndarray, phase: float, overrides: np.ndarray,
               noise_seed=None):
-    """Simulate one draw (:func:`nhcontrol.run.run`); metrics (nhcontrol.metrics) and traces."""
+    """Simulate one draw (:func:`nhcontrol.run.run`); its row (outcome, metrics of
+    :mod:`nhcontrol.metrics`, the task's ``extra_columns``) and traces."""
     params = {**task.params, **dict(zip(task.override_names, overrides)), "dist_phase": phase}
     rtol, atol, max_step, bound = task.tolerances
     compiled = isinstance(task.base, FastLoop)
     ran = run(_reseeded(task, noise_seed), task.timepts, method=None if compiled else "LSODA",
               rtol=rtol, atol=atol, max_step=max_step, bound=bound, params=params, progress=False,
-              partial=True)
+              partial=task.keep_traces)
     sig, labels = ran.outputs, ran.output_labels  # the plant's include the true v, omega
-    idx = {name: k for k, name in enumerate(labels)}
     row = _outcome(ran.outcome, ran.t_stop, ran.nfev)
     if ran.ok:
         resp = SimpleNamespace(time=task.timepts, output_labels=labels, outputs=sig)
         row.update(metrics(resp, transient=task.transient))
+        if task.extra_columns is not None:
+            row.update(task.extra_columns(dict(zip(labels, sig))))
     else:
         row["cause"] = f"{ran.outcome.label} at t = {ran.t_stop:.4g} s"
+    if not task.keep_traces:
+        return row, _no_traces(task)
+    idx = {name: k for k, name in enumerate(labels)}
     err = np.hypot(sig[idx["x"]] - sig[idx["x_ref"]], sig[idx["y"]] - sig[idx["y_ref"]])
     head = np.abs(_wrap(sig[idx["theta"]] - sig[idx["theta_ref"]]))
     coarse = slice(None, None, task.trace_stride)
@@ -183,14 +205,48 @@ def _outcome(status, t_stop=np.nan, nfev=np.nan) -> dict:
 
 
 def _no_traces(task: ChunkTask) -> np.ndarray:
-    return np.full((len(TRACE_SIGNALS), task.timepts[::task.trace_stride].size), np.nan)
+    """A draw's traces when it has none: NaN on the coarse grid; empty if none are kept."""
+    times = task.timepts[::task.trace_stride].size if task.keep_traces else 0
+    return np.full((len(TRACE_SIGNALS), times), np.nan)
 
 
 def run_chunk(task: ChunkTask) -> ChunkResult:
     """Run the draws of one chunk (the unit of work an executor receives).
 
-    A draw that raises is recorded (status ``exception``, the error in
-    ``cause``) and the chunk goes on.
+    The one draw runner of :func:`montecarlo` and of the tuner's
+    :func:`nhcontrol.tuning.evaluate`. A draw that raises is recorded (status
+    ``exception``, or the outcome the error carries, the error in ``cause``) and
+    the chunk goes on.
+
+    Parameters
+    ----------
+    task : ChunkTask
+        The chunk (:func:`draw_tasks`); it pickles, so any executor can run it.
+
+    Returns
+    -------
+    ChunkResult
+        One row per draw, in the order of ``task.indices``: :data:`STATUS_COLUMNS`,
+        ``cause`` for a failed draw, else the metrics and the task's ``extra_columns``;
+        and the traces.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import nhcontrol
+    >>> from nhcontrol.checks import output_times
+    >>> from nhcontrol.fast import fast_loop
+    >>> from nhcontrol.montecarlo import draw_tasks, run_chunk
+    >>> spec = nhcontrol.resolve("circle", t_final=0.5, uncertainty=0.0)
+    >>> t = output_times(0.5, 0.01)
+    >>> tasks = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, range(3), seed=0,
+    ...                    uncertainty=0.2, chunk_size=2, timepts=t,
+    ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25)
+    >>> [list(task.indices) for task in tasks]
+    [[0, 1], [2]]
+    >>> res = run_chunk(tasks[0])
+    >>> [row["status"] for row in res.rows], res.traces.shape
+    ([0.0, 0.0], (2, 4, 6))
     """
     _fault_point(f"montecarlo:chunk:{int(task.indices[0])}")
     rows, traces = [], []
@@ -480,10 +536,11 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
             raise
         base = setup
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
-    tasks = _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances,
-                   min(5.0, t_final / 2), stride, {} if isinstance(base, FastLoop) else params)
+    tasks = draw_tasks(base, spec, range(n), seed, uncertainty, chunk_size, timepts,
+                       tolerances, min(5.0, t_final / 2), trace_stride=stride,
+                       params={} if isinstance(base, FastLoop) else params)
     if noise_per_draw:
-        tasks = _noise_per_draw(tasks, setup, spec.seed)
+        tasks = with_noise_seeds(tasks, setup, spec.seed)
 
     start = time.perf_counter()
     results = _run_tasks(tasks, executor, workers, n, progress)
@@ -504,24 +561,101 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
     return MonteCarloResult(table, summary, timepts[::stride], traces, reference_xy)
 
 
-def _tasks(base, spec, n, seed, uncertainty, chunk_size, timepts, tolerances, transient,
-           stride, params=None) -> list[ChunkTask]:
-    draws = [_draw(seed, i, uncertainty, spec.nominal) for i in range(n)]
+def draw_tasks(base, spec, indices, seed: int, uncertainty: float, chunk_size: int, timepts,
+               tolerances: tuple, transient: float, *, trace_stride: int = 1,
+               params: dict | None = None, keep_traces: bool = True,
+               extra_columns: Callable[[dict], dict] | None = None) -> list[ChunkTask]:
+    """The chunks of the draws ``indices`` of a study: :func:`run_chunk`'s tasks.
+
+    Draw i's true parameters and disturbance phase are those of
+    ``SeedSequence(seed, spawn_key=(i,))`` (:func:`draw_parameters`), whatever the
+    other indices; consecutive ``chunk_size`` indices make one task.
+
+    Parameters
+    ----------
+    base : FastLoop or LoopSetup
+        The nominal loop, compiled (:func:`nhcontrol.fast.fast_loop`), or built
+        (:func:`nhcontrol.simulate.build`) for a loop on python-control.
+    spec : LoopSpec
+        Its spec: the nominal parameters the draws scale, and the params they set.
+    indices : iterable of int
+        The draws.
+    seed, uncertainty
+        The draws' root seed and relative half-width.
+    chunk_size : int
+        Draws per task.
+    timepts : array
+        The output times of every draw.
+    tolerances : tuple
+        ``(rtol, atol, max_step, bound)``, checked (:func:`nhcontrol.checks.solver_options`).
+    transient : float
+        Start of the metrics' "after the transient" window [s].
+    trace_stride : int
+        Keep every ``trace_stride``-th output sample in the traces.
+    params : dict, optional
+        The study's params overrides (a loop on python-control; a compiled
+        ``base`` has them already).
+    keep_traces, extra_columns
+        As :class:`ChunkTask`'s: the traces or none; extra row columns per finished draw.
+
+    Returns
+    -------
+    list of ChunkTask
+
+    Examples
+    --------
+    >>> import nhcontrol
+    >>> from nhcontrol.checks import output_times
+    >>> from nhcontrol.fast import fast_loop
+    >>> from nhcontrol.montecarlo import draw_parameters, draw_tasks
+    >>> spec = nhcontrol.resolve("circle", t_final=0.5, uncertainty=0.0)
+    >>> tasks = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, [4, 7, 9], seed=3,
+    ...                    uncertainty=0.2, chunk_size=2, timepts=output_times(0.5, 0.01),
+    ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25)
+    >>> [list(task.indices) for task in tasks]
+    [[4, 7], [9]]
+    >>> bool((tasks[1].plants[0] == draw_parameters(3, 9, 0.2)[0]).all())
+    True
+    """
+    idx = np.asarray(indices, dtype=int)
+    draws = [_draw(seed, int(i), uncertainty, spec.nominal) for i in idx]
     plants = np.array([d[0].array for d in draws])
     phases = np.array([d[1] for d in draws])
     truth = [spec.truth_params(d[0]) for d in draws]
     names = tuple(truth[0])
     values = np.array([[t[k] for k in names] for t in truth])
     parameter_names = tuple(spec.nominal.to_params(""))
-    return [ChunkTask(base, np.arange(i, min(i + chunk_size, n)), plants[i:i + chunk_size],
-                      phases[i:i + chunk_size], parameter_names, names,
-                      values[i:i + chunk_size], timepts, tolerances, transient, stride,
-                      params or {})
-            for i in range(0, n, chunk_size)]
+    return [ChunkTask(base, idx[k:k + chunk_size], plants[k:k + chunk_size],
+                      phases[k:k + chunk_size], parameter_names, names,
+                      values[k:k + chunk_size], timepts, tolerances, transient, trace_stride,
+                      params or {}, keep_traces=keep_traces, extra_columns=extra_columns)
+            for k in range(0, idx.size, chunk_size)]
 
 
-def _noise_per_draw(tasks, setup, noise_root: int) -> list[ChunkTask]:
-    """The tasks with each draw's noise seed, and how to give ``base`` its noise tables."""
+def with_noise_seeds(tasks: list[ChunkTask], setup, noise_root: int) -> list[ChunkTask]:
+    """The tasks with each draw's own noise seed (``noise_per_draw``).
+
+    Draw i's seed is :func:`noise_seed_of` ``(noise_root, i)``; the tasks carry
+    how to give their compiled ``base`` the noise tables of a seed.
+
+    Parameters
+    ----------
+    tasks : list of ChunkTask
+        Of one compiled loop (:func:`draw_tasks`).
+    setup : LoopSetup
+        That loop built (:func:`nhcontrol.simulate.build`): its noisy blocks.
+    noise_root : int
+        The study's noise seed.
+
+    Returns
+    -------
+    list of ChunkTask
+
+    Raises
+    ------
+    ParameterError
+        The loop has no measurement noise, or runs on python-control.
+    """
     base = tasks[0].base
     reseed = tuple((i, len(b.kernels.params), b.table_for_seed)
                    for i, b in enumerate(setup.loop.syslist)
@@ -540,7 +674,7 @@ def _run_tasks(tasks, executor, workers, n, progress) -> list[ChunkResult]:
     """Run the chunks on the executor, in completion order, with a progress bar;
     a chunk that fails as a whole is retried once (:func:`_retry`), then recorded lost."""
     from tqdm.auto import tqdm
-    _warm(tasks[0])
+    warm(tasks[0])
     results: list = [None] * len(tasks)
     failed: dict = {}
     bar = tqdm(total=n, unit="draw", desc="montecarlo", disable=None if progress is None
@@ -607,8 +741,9 @@ def _retry(task: ChunkTask, executor):
     return future.result()
 
 
-def _warm(task: ChunkTask) -> None:
-    """Compile (or load from the cache) once here, not in every worker thread at once."""
+def warm(task: ChunkTask) -> None:
+    """Compile ``task``'s loop (or load it from the cache) here, on two output samples,
+    not in every worker thread at once; nothing for a loop on python-control."""
     fl = task.base
     if isinstance(fl, FastLoop) and "dt" in fl.settings:
         step_samples(fl, np.array([0.0, fl.settings["dt"]]), progress=False)
@@ -628,8 +763,9 @@ def _reference_path(base, t) -> np.ndarray:
     return sig[[labels.index("x_ref"), labels.index("y_ref")]]
 
 
-def _metric_names(task: ChunkTask) -> list[str]:
-    """The metric columns of this loop, whether or not any draw finished."""
+def metric_names(task: ChunkTask) -> list[str]:
+    """The metric columns (:func:`nhcontrol.metrics.metrics`) of ``task``'s loop, in the
+    order of a finished draw's row: a table's columns whether or not any draw finished."""
     labels = list(task.base.output_labels if isinstance(task.base, FastLoop)
                   else task.base.loop.output_labels)
     zeros = SimpleNamespace(time=task.timepts, output_labels=labels,
@@ -640,7 +776,7 @@ def _metric_names(task: ChunkTask) -> list[str]:
 def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
     """Table columns in draw order, and the traces stacked in draw order."""
     rows = [row for res in results for row in res.rows]
-    metric_names = _metric_names(tasks[0])
+    metrics_of = metric_names(tasks[0])
     table = {"draw": np.concatenate([t.indices for t in tasks]).astype(float)}
     plants = np.concatenate([t.plants for t in tasks])
     for j, name in enumerate(tasks[0].parameter_names):
@@ -648,7 +784,7 @@ def _assemble(tasks, results) -> tuple[dict, np.ndarray]:
     table["dist_phase"] = np.concatenate([t.phases for t in tasks])
     if tasks[0].noise_seeds is not None:
         table["noise_seed"] = np.concatenate([t.noise_seeds for t in tasks]).astype(float)
-    for name in STATUS_COLUMNS + tuple(metric_names):
+    for name in STATUS_COLUMNS + tuple(metrics_of):
         table[name] = np.array([row.get(name, np.nan) for row in rows], dtype=float)
     return table, np.concatenate([res.traces for res in results])
 

@@ -154,3 +154,24 @@ def test_a_bad_override_is_named_by_the_block():
     block = torque_lag(0.01)
     with pytest.raises(ParameterError, match="act_T"):
         block.dynamics(0.0, [0.0, 0.0], [1.0, 1.0, 0.0, 0.0], params={"act_T": -1.0})
+
+
+def test_inversion_demand_is_the_closed_form_and_the_voltage_its_clip(rng):
+    """The drive's unclipped demand R sat_imax(τ / (η N kt)) + ke N ϖ, and the voltage the
+    drive applies (what the C export translates) exactly its clip at ±V_max, over commands
+    within and beyond the current limit and demands within and beyond the supply."""
+    from nhcontrol.blocks.actuators import MOTOR_NAMES, inversion_demand, inversion_voltage
+    m = XL430_W250
+    p = np.array([getattr(m, n) for n in MOTOR_NAMES])
+    tau = rng.uniform(-3.0, 3.0, 400)
+    speed = rng.uniform(-8.0, 8.0, 400)
+    i_cmd = np.clip(tau / (m.eta * m.N * m.kt), -m.i_max, m.i_max)
+    want = m.R * i_cmd + m.ke * m.N * speed
+    demand = np.array([inversion_demand(a, w, p) for a, w in zip(tau, speed)])
+    volts = np.array([inversion_voltage(a, w, p) for a, w in zip(tau, speed)])
+    np.testing.assert_allclose(demand, want, rtol=1e-14, atol=1e-14)
+    np.testing.assert_array_equal(volts, np.clip(demand, -m.V_max, m.V_max))
+    beyond = np.abs(demand) > m.V_max
+    assert beyond.any() and (~beyond).any()  # both sides of the supply's limit
+    assert (np.abs(tau / (m.eta * m.N * m.kt)) > m.i_max).any()  # and of the current limit
+    assert np.all(np.abs(volts[beyond]) == m.V_max)

@@ -67,13 +67,53 @@ def test_a_draw_is_the_python_control_loop_with_those_parameters(estimator):
 
 
 def test_tasks_pickle_for_process_and_cluster_executors(local):
-    from nhcontrol.montecarlo import _tasks
+    from nhcontrol.montecarlo import draw_tasks
     setup = build("circle", estimator="hgo", uncertainty=0.0)
     t = np.arange(0.0, 2.0 + 1e-9, 0.01)
-    task = _tasks(fast_loop(setup), setup.spec, 2, 11, 0.2, 2, t, (1e-6, 1e-8, 0.01, 1e3),
-                  1.0, 10)[0]
+    task = draw_tasks(fast_loop(setup), setup.spec, range(2), 11, 0.2, 2, t,
+                      (1e-6, 1e-8, 0.01, 1e3), 1.0, trace_stride=10)[0]
     res = run_chunk(pickle.loads(pickle.dumps(task)))
     assert res.rows[1]["final_position_error"] == local.table["final_position_error"][1]
+
+
+def _final_speeds(outputs, scale):
+    """An ``extra_columns`` hook (module level: it pickles): the last v and omega, scaled."""
+    return {"v_end": scale * float(outputs["v"][-1]),
+            "omega_end": scale * float(outputs["omega"][-1])}
+
+
+def test_a_chunk_without_traces_and_with_extra_columns_has_the_same_rows(local):
+    """The tuner's task (no traces, a hook's columns): the same rows as the study's draws,
+    the hook's columns after the metrics, computed from the draw's own outputs; a failed
+    draw has no hook columns. It pickles (process and cluster executors)."""
+    from functools import partial
+
+    from nhcontrol.checks import output_times
+    from nhcontrol.montecarlo import draw_tasks
+    from nhcontrol.run import run
+    setup = build("circle", estimator="hgo", uncertainty=0.0)
+    t, tol = output_times(2.0, 0.01), (1e-6, 1e-8, 0.01, 1e3)
+    hook = partial(_final_speeds, scale=2.0)
+
+    def task(keep_traces, extra_columns, tolerances=tol):
+        return draw_tasks(fast_loop(setup), setup.spec, range(3), 11, 0.2, 3, t, tolerances,
+                          1.0, trace_stride=10, keep_traces=keep_traces,
+                          extra_columns=extra_columns)[0]
+
+    plain, bare = task(True, None), task(False, hook)
+    with_traces = run_chunk(plain)
+    res = run_chunk(pickle.loads(pickle.dumps(bare)))
+    assert with_traces.traces.shape == (3, 4, 21) and res.traces.shape == (3, 4, 0)
+    for k, (row, ref) in enumerate(zip(res.rows, with_traces.rows)):
+        assert list(row) == [*ref, "v_end", "omega_end"]
+        np.testing.assert_array_equal([row[name] for name in ref], list(ref.values()))
+        assert row["final_position_error"] == local.table["final_position_error"][k]
+    params = dict(zip(plain.override_names, plain.overrides[2])) | {
+        "dist_phase": plain.phases[2]}
+    ran = run(plain.base, t, params=params, progress=False)  # draw 2 by hand
+    assert res.rows[2]["v_end"] == 2.0 * ran.outputs[ran.output_labels.index("v")][-1]
+    failed = run_chunk(task(False, hook, (*tol[:3], 0.701))).rows
+    assert all(row["status"] == Outcome.LEFT_BOX and "v_end" not in row for row in failed)
 
 
 def test_dask_cluster_gives_the_local_table(local):

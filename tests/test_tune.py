@@ -578,3 +578,57 @@ def test_bad_input_is_one_line_exit_2_and_the_study_is_intact(stored_study, extr
     assert len(err.strip().splitlines()) == 1 and message in err, err
     assert _trials(stored_study) == before
     assert _snapshot(stored_study) == files
+
+
+def _motor_by_hand(outputs, p):
+    """The motor columns' closed form from a draw's outputs (an ``extra_columns`` hook):
+    i = τ / (η N kt), V* = |R sat_imax(i) + ke N ϖ|, per wheel, the larger of the two."""
+    from nhcontrol.tuning.cost import MOTOR_COLUMNS
+    per_wheel = []
+    for side in "rl":
+        i = outputs[f"tau_{side}"] / (p["eta"] * p["N"] * p["kt"])
+        volts = np.abs(p["R"] * np.clip(i, -p["i_max"], p["i_max"])
+                       + p["ke"] * p["N"] * outputs[f"omega_{side}"])
+        per_wheel.append((np.abs(i).max(), volts.max(),
+                          np.mean(np.abs(i) > p["i_max"] * (1 + 1e-9)),
+                          np.mean(volts > p["V_max"] * (1 + 1e-9))))
+    return {f"hand_{name}": float(max(right, left))
+            for name, right, left in zip(MOTOR_COLUMNS, *per_wheel)}
+
+
+def test_the_motor_columns_are_the_closed_form_of_each_draw_on_any_executor():
+    """The Burger's motors under strong sliding gains (commands beyond i_max and V_max):
+    evaluate's motor columns are the closed form of each draw's own outputs (montecarlo's
+    draw runner with a hook computing it by hand), and a process pool, which must pickle
+    the tuner's motor hook, gives the same table."""
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+    from multiprocessing import get_context
+
+    from nhcontrol.checks import output_times
+    from nhcontrol.fast import fast_loop
+    from nhcontrol.montecarlo import draw_tasks, run_chunk
+    from nhcontrol.tuning import evaluate
+    from nhcontrol.tuning.cost import MOTOR_COLUMNS, transient_of
+
+    spec = nhcontrol.resolve("posture", robot="turtlebot3_burger", t_final=2.0)
+    spec = spec.replace(gains=BSMCGains(**{**vars(spec.gains), "gamma1": 15.0,
+                                           "gamma2": 120.0, "tau_max": 3.0}))
+    ev = evaluate(spec, 2, seed=1, uncertainty=0.2)
+    assert ev.failed == 0
+    assert (ev.table["current_saturation"] > 0).all()
+    assert (ev.table["voltage_saturation"] > 0).all()
+    assert (ev.table["max_voltage_demand"] > spec.actuator_params["V_max"]).all()
+    tol = (1e-6, 1e-8, 0.01, 1e3)
+    task, = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, range(2), 1, 0.2, 2,
+                       output_times(2.0, 0.01), tol, transient_of(2.0), keep_traces=False,
+                       extra_columns=partial(_motor_by_hand, p=spec.actuator_params))
+    for k, row in enumerate(run_chunk(task).rows):
+        for name in MOTOR_COLUMNS:
+            assert ev.table[name][k] == pytest.approx(row[f"hand_{name}"], rel=1e-12), name
+        assert ev.table["final_position_error"][k] == row["final_position_error"]
+    with ProcessPoolExecutor(max_workers=1, mp_context=get_context("fork")) as pool:
+        other = evaluate(spec, 2, seed=1, uncertainty=0.2, executor=pool)
+    assert list(other.table) == list(ev.table)
+    for name, col in ev.table.items():
+        np.testing.assert_array_equal(other.table[name], col, err_msg=name)

@@ -35,7 +35,8 @@ from .compiled import BlockKernels, compiled_block, finite_positive
 
 __all__ = ["ACTUATOR_INPUTS", "ACTUATOR_OUTPUTS", "APPLIED_TORQUE", "ACT_PREFIX",
            "DCMotorParameters", "XL430_W250", "torque_lag", "rate_limiter", "dc_motor",
-           "actuator_block", "check_actuator", "inversion_voltage", "MOTOR_NAMES"]
+           "actuator_block", "check_actuator", "inversion_voltage", "inversion_demand",
+           "MOTOR_NAMES"]
 
 ACTUATOR_INPUTS = ("tau_r", "tau_l", "omega_r", "omega_l")
 ACTUATOR_OUTPUTS = ("tau_act_r", "tau_act_l")
@@ -86,11 +87,35 @@ def motor_current_command(tau_cmd, p):
 
 
 @kernel
+def inversion_demand(tau_cmd, wheel_speed, p):
+    """Voltage the ``"inversion"`` drive asks for one wheel, before the supply's limit [V]:
+    R icmd + ke N ϖ.
+
+    icmd = sat_imax(τcmd / (η N kt)) (:func:`motor_current_command`), ``wheel_speed`` ϖ
+    [rad/s], ``p`` the motor's kernel vector (:data:`MOTOR_NAMES`).
+    :func:`inversion_voltage` is its clip at ±V_max; the tuner's motor constraint reads
+    this demand (:data:`nhcontrol.tuning.cost.MOTOR_COLUMNS`).
+
+    Examples
+    --------
+    The XL430-W250 at 1 N m and 4 rad/s asks more than its 11.1 V supply:
+
+    >>> import numpy as np
+    >>> from nhcontrol.blocks.actuators import MOTOR_NAMES, XL430_W250, inversion_demand
+    >>> p = np.array([getattr(XL430_W250, n) for n in MOTOR_NAMES])
+    >>> round(inversion_demand(1.0, 0.0, p), 2), round(inversion_demand(1.0, 4.0, p), 2)
+    (7.93, 15.37)
+    """
+    return p[0] * motor_current_command(tau_cmd, p) + p[3] * p[4] * wheel_speed
+
+
+@kernel
 def inversion_voltage(tau_cmd, wheel_speed, p):
     """Supply voltage of the ``"inversion"`` drive for one wheel [V]: sat(R icmd + ke N ϖ).
 
-    The drive law firmware runs (:mod:`nhcontrol.export`); ``wheel_speed`` ϖ [rad/s],
-    ``p`` the motor's kernel vector (:data:`MOTOR_NAMES`).
+    The drive law firmware runs (:mod:`nhcontrol.export`): the demand
+    :func:`inversion_demand` within ±V_max; ``wheel_speed`` ϖ [rad/s], ``p`` the motor's
+    kernel vector (:data:`MOTOR_NAMES`).
 
     Examples
     --------
@@ -103,7 +128,7 @@ def inversion_voltage(tau_cmd, wheel_speed, p):
     >>> round(inversion_voltage(1.0, 0.0, p), 2), round(inversion_voltage(1.0, 4.0, p), 2)
     (7.93, 11.1)
     """
-    return clip(p[0] * motor_current_command(tau_cmd, p) + p[3] * p[4] * wheel_speed, p[6])
+    return clip(inversion_demand(tau_cmd, wheel_speed, p), p[6])
 
 
 @kernel

@@ -31,31 +31,29 @@ command [N·m]; the weights are in m per N·m·s and m per N·m.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
+from ..blocks.actuators import MOTOR_NAMES, inversion_demand
 from ..checks import output_times, solver_options
 from ..exceptions import KernelError, ParameterError
 from ..fast import FastLoop, fast_loop
-from ..metrics import metrics
+from ..kernel import kernel
 from ..montecarlo import (
     STATUS_COLUMNS,
-    ChunkTask,
-    _draw,
-    _metric_names,
-    _noise_per_draw,
-    _outcome,
-    _reseeded,
-    _warm,
+    draw_tasks,
+    metric_names,
     noise_seed_of,
+    run_chunk,
+    warm,
+    with_noise_seeds,
 )
-from ..outcomes import Outcome
-from ..run import RUN_DEFAULTS, run
+from ..run import RUN_DEFAULTS
 from ..simulate import build
 
 __all__ = ["Evaluation", "evaluate", "robust_cost", "OBJECTIVES", "MOTOR_COLUMNS",
@@ -75,23 +73,6 @@ MOTOR_SLACK = 1e-9
 def _seeded(spec) -> bool:
     """The loop has a signal its seed draws (measurement noise, pose dropouts)."""
     return bool(spec.noise) or bool(spec.pose_dropout)
-
-
-def _draw_tasks(base, spec, indices, seed, uncertainty, chunk_size, timepts, tol,
-                transient) -> list[ChunkTask]:
-    """The chunks of the draws ``indices`` (:func:`nhcontrol.montecarlo`'s draws)."""
-    draws = [_draw(seed, int(i), uncertainty, spec.nominal) for i in indices]
-    plants = np.array([d[0].array for d in draws])
-    phases = np.array([d[1] for d in draws])
-    truth = [spec.truth_params(d[0]) for d in draws]
-    names = tuple(truth[0])
-    values = np.array([[t[k] for k in names] for t in truth])
-    parameter_names = tuple(spec.nominal.to_params(""))
-    idx = np.asarray(indices)
-    return [ChunkTask(base, idx[k:k + chunk_size], plants[k:k + chunk_size],
-                      phases[k:k + chunk_size], parameter_names, names,
-                      values[k:k + chunk_size], timepts, tol, transient, 1, {})
-            for k in range(0, len(idx), chunk_size)]
 
 
 def _base(spec, executor):
@@ -116,30 +97,36 @@ def transient_of(t_final: float) -> float:
     return min(5.0, t_final / 2)
 
 
-@dataclass(frozen=True)
-class _Chunk:
-    """A chunk of draws and the motor constants (None: no DC motor); picklable."""
-
-    task: ChunkTask
-    motor: tuple | None
-
-
-def _motor_constants(spec) -> tuple | None:
+def _motor_constants(spec) -> np.ndarray | None:
+    """The DC motor's kernel vector (:data:`~nhcontrol.blocks.actuators.MOTOR_NAMES`), or
+    None without one."""
     if spec.actuator is None or spec.actuator.name != "dc_motor":
         return None
-    p = spec.actuator_params
-    return (p["R"], p["ke"] * p["N"], p["eta"] * p["N"] * p["kt"], p["V_max"], p["i_max"])
+    return np.array([float(spec.actuator_params[n]) for n in MOTOR_NAMES])
 
 
-def _motor_demand(sig: dict, motor: tuple) -> dict:
+@kernel
+def _voltage_demand(tau_cmd, wheel_speed, p):
+    """The drive's voltage demand at every sample (:func:`inversion_demand`) [V]."""
+    out = np.empty(tau_cmd.size)
+    for k in range(tau_cmd.size):
+        out[k] = inversion_demand(tau_cmd[k], wheel_speed[k], p)
+    return out
+
+
+def _motor_demand(sig: dict, motor: np.ndarray) -> dict:
     """Peak current and voltage demand of the torque command, and the fraction of the
-    output samples at which a wheel's demand exceeds its limit."""
-    R, emf, k, v_max, i_max = motor
+    output samples at which a wheel's demand exceeds its limit (``ChunkTask.extra_columns``:
+    ``motor`` the motor's kernel vector)."""
+    k = motor[5] * motor[4] * motor[2]  # eta N kt: the current a torque asks
+    v_max, i_max = motor[6], motor[7]
     out = dict.fromkeys(MOTOR_COLUMNS, 0.0)
     for side in ("r", "l"):
-        i = sig[f"tau_{side}"] / k  # the current the command asks
-        speed = sig.get(f"omega_{side}", 0.0)
-        volts = np.abs(R * np.clip(i, -i_max, i_max) + emf * speed)  # the drive's V*
+        tau = np.ascontiguousarray(sig[f"tau_{side}"], dtype=float)
+        i = tau / k  # the current the command asks
+        speed = sig.get(f"omega_{side}")
+        speed = np.zeros(tau.size) if speed is None else np.ascontiguousarray(speed, float)
+        volts = np.abs(_voltage_demand(tau, speed, motor))  # the drive's V*, unclipped
         over_i = np.abs(i) > i_max * (1 + MOTOR_SLACK)
         over_v = volts > v_max * (1 + MOTOR_SLACK)
         for name, value in (("max_current_demand", float(np.abs(i).max())),
@@ -148,39 +135,6 @@ def _motor_demand(sig: dict, motor: tuple) -> dict:
                             ("voltage_saturation", float(over_v.mean()))):
             out[name] = max(out[name], value)
     return out
-
-
-def _one(task: ChunkTask, motor, plant, phase, over, noise_seed=None) -> dict:
-    params = {**task.params, **dict(zip(task.override_names, over)), "dist_phase": phase}
-    rtol, atol, max_step, bound = task.tolerances
-    compiled = isinstance(task.base, FastLoop)
-    ran = run(_reseeded(task, noise_seed), task.timepts,
-              method=None if compiled else "LSODA", rtol=rtol, atol=atol, max_step=max_step,
-              bound=bound, params=params, progress=False)
-    row = _outcome(ran.outcome, ran.t_stop, ran.nfev)
-    if not ran.ok:
-        row["cause"] = f"{ran.outcome.label} at t = {ran.t_stop:.4g} s"
-        return row
-    resp = SimpleNamespace(time=task.timepts, output_labels=ran.output_labels,
-                           outputs=ran.outputs)
-    row.update(metrics(resp, transient=task.transient))
-    if motor is not None:
-        row.update(_motor_demand(dict(zip(ran.output_labels, ran.outputs)), motor))
-    return row
-
-
-def run_tune_chunk(chunk: _Chunk) -> list[dict]:
-    """Run one chunk's draws (the unit an executor receives); a draw that raises is a row."""
-    rows = []
-    task = chunk.task
-    seeds = task.noise_seeds if task.noise_seeds is not None else [None] * len(task.indices)
-    for plant, phase, over, noise_seed in zip(task.plants, task.phases, task.overrides, seeds):
-        try:
-            rows.append(_one(task, chunk.motor, plant, phase, over, noise_seed))
-        except Exception as exc:  # noqa: BLE001 - one draw's failure, kept as its row
-            what = getattr(exc, "outcome", None) or Outcome.EXCEPTION
-            rows.append(_outcome(what) | {"cause": f"{type(exc).__name__}: {exc}"})
-    return rows
 
 
 @dataclass
@@ -267,33 +221,35 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         raise ParameterError(f"transient = {transient:g} s must lie in [0, t_final = "
                              f"{spec.t_final:g} s)")
     base, setup = _base(spec, executor)
+    motor = _motor_constants(spec)
+    draw_args = dict(keep_traces=False,
+                     extra_columns=None if motor is None else
+                     functools.partial(_motor_demand, motor=motor))
     if noise_per_draw and _seeded(spec) and not isinstance(base, FastLoop):
         # python-control's loop: one loop per draw, with the draw's noise seed
         tasks = []
         for i in range(draws):
             s = spec.replace(seed=noise_seed_of(spec.seed, i))
-            tasks += _draw_tasks(_base(s, executor)[0], s, [i], seed, uncertainty, chunk_size,
-                                 timepts, tol, transient)
+            tasks += draw_tasks(_base(s, executor)[0], s, [i], seed, uncertainty, chunk_size,
+                                timepts, tol, transient, **draw_args)
     else:
-        tasks = _draw_tasks(base, spec, range(draws), seed, uncertainty, chunk_size, timepts,
-                            tol, transient)
+        tasks = draw_tasks(base, spec, range(draws), seed, uncertainty, chunk_size, timepts,
+                           tol, transient, **draw_args)
         if noise_per_draw and _seeded(spec):  # each draw's noise tables into the one loop
-            tasks = _noise_per_draw(tasks, setup, spec.seed)
-    motor = _motor_constants(spec)
+            tasks = with_noise_seeds(tasks, setup, spec.seed)
     start = time.perf_counter()
-    _warm(tasks[0])
-    chunks = [_Chunk(t, motor) for t in tasks]
+    warm(tasks[0])
     if executor is None and n_workers > 1:
         with ThreadPoolExecutor(max_workers=n_workers) as pool:
-            results = list(pool.map(run_tune_chunk, chunks))
+            results = list(pool.map(run_chunk, tasks))
     elif executor is None:
-        results = [run_tune_chunk(c) for c in chunks]
+        results = [run_chunk(t) for t in tasks]
     else:
-        results = [f.result() for f in [executor.submit(run_tune_chunk, c) for c in chunks]]
+        results = [f.result() for f in [executor.submit(run_chunk, t) for t in tasks]]
     seconds = time.perf_counter() - start
-    rows = [r for res in results for r in res]
+    rows = [r for res in results for r in res.rows]
     # the same columns whatever the outcome (every draw may have failed)
-    names = list(dict.fromkeys([*STATUS_COLUMNS, *_metric_names(tasks[0]),
+    names = list(dict.fromkeys([*STATUS_COLUMNS, *metric_names(tasks[0]),
                                 *(MOTOR_COLUMNS if motor is not None else ()),
                                 *(k for r in rows for k in r if k != "cause")]))
     table = {"draw": np.arange(draws, dtype=float)}
