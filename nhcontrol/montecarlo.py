@@ -232,7 +232,6 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
 
     Examples
     --------
-    >>> import numpy as np
     >>> import nhcontrol
     >>> from nhcontrol.checks import output_times
     >>> from nhcontrol.fast import fast_loop
@@ -241,8 +240,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     >>> t = output_times(0.5, 0.01)
     >>> tasks = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, range(3), seed=0,
     ...                    uncertainty=0.2, chunk_size=2, timepts=t,
-    ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25)
-    >>> [list(task.indices) for task in tasks]
+    ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25,
+    ...                    trace_stride=10)
+    >>> [task.indices.tolist() for task in tasks]
     [[0, 1], [2]]
     >>> res = run_chunk(tasks[0])
     >>> [row["status"] for row in res.rows], res.traces.shape
@@ -612,7 +612,7 @@ def draw_tasks(base, spec, indices, seed: int, uncertainty: float, chunk_size: i
     >>> tasks = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, [4, 7, 9], seed=3,
     ...                    uncertainty=0.2, chunk_size=2, timepts=output_times(0.5, 0.01),
     ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25)
-    >>> [list(task.indices) for task in tasks]
+    >>> [task.indices.tolist() for task in tasks]
     [[4, 7], [9]]
     >>> bool((tasks[1].plants[0] == draw_parameters(3, 9, 0.2)[0]).all())
     True
