@@ -9,14 +9,18 @@ of the evaluation's noise seed and i, as ``montecarlo(noise_per_draw=True)``
 (``noise_per_draw=False``: one sequence, the noise seed's, for every draw).
 Every trial sees the same draws, so trials differ by their gains alone
 (common random numbers), and a draw's metrics are those ``nhcontrol
-montecarlo`` gives for the same seeds and settings.
+montecarlo`` gives for the same seeds and settings: the draws run on
+montecarlo's own runner, :func:`nhcontrol.montecarlo.run_chunk`, without
+traces.
 
 Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
 ``min(5 s, t_final / 2)``, as ``montecarlo``, on its output grid of 10 ms),
 and with a DC motor its demand on the same grid: the armature current the
 torque command asks, |τcmd| / (η N kt), and the voltage the drive asks,
-R i + ke N ϖ (ϖ the wheel speed, i within i_max), their peaks and the
-fraction of the samples at which they exceed i_max and V_max.
+R i + ke N ϖ (ϖ the wheel speed, i within i_max: the kernel
+:func:`nhcontrol.blocks.actuators.inversion_demand`, which the drive clips at
+V_max), their peaks and the fraction of the samples at which they exceed i_max
+and V_max.
 
 The cost of a trial (:func:`robust_cost`)::
 
@@ -118,8 +122,9 @@ def _motor_demand(sig: dict, motor: np.ndarray) -> dict:
     """Peak current and voltage demand of the torque command, and the fraction of the
     output samples at which a wheel's demand exceeds its limit (``ChunkTask.extra_columns``:
     ``motor`` the motor's kernel vector)."""
-    k = motor[5] * motor[4] * motor[2]  # eta N kt: the current a torque asks
-    v_max, i_max = motor[6], motor[7]
+    m = dict(zip(MOTOR_NAMES, motor))
+    k = m["eta"] * m["N"] * m["kt"]  # the torque of one ampere
+    v_max, i_max = m["V_max"], m["i_max"]
     out = dict.fromkeys(MOTOR_COLUMNS, 0.0)
     for side in ("r", "l"):
         tau = np.ascontiguousarray(sig[f"tau_{side}"], dtype=float)
