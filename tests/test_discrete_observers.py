@@ -12,11 +12,14 @@ import warnings
 import control as ct
 import numpy as np
 import pytest
+from scipy.linalg import expm
 from scipy.optimize import brentq
+from scipy.signal import cont2discrete
 
 from nhcontrol.analysis.digital import block_step
 from nhcontrol.blocks.compiled import kernel_vector
 from nhcontrol.blocks.estimators import discrete, ehgo, hgo, sta
+from nhcontrol.blocks.estimators.common import held_terms
 from nhcontrol.blocks.estimators.discrete import discretize
 from nhcontrol.blocks.plant import wmr_plant
 from nhcontrol.exceptions import ParameterError
@@ -289,6 +292,124 @@ def test_implicit_sta_converges_from_a_large_error_at_five_times_eulers_limit():
         final[method] = np.max(np.abs(x))
     assert final["implicit"] < 1e-4
     assert final["euler"] > 1e-3
+
+
+# ------------------------------------------------------- the zoh maps
+
+#: (gain names, chain order, the chain kernel of the zoh update) of the two HGOs.
+ZOH = {"hgo": (hgo.HGO_GAIN_NAMES, 2, hgo.zoh_chain2), "ehgo": (ehgo.EHGO_GAIN_NAMES, 3,
+                                                               ehgo.zoh_chain3)}
+ZOH_SETTINGS = [(0.01, 1e-3), (0.0025, 1e-3), (0.02, 5e-3)]
+
+
+def observer_ab(kind, gains):
+    """The observer's linear part, written out from Eq. 72 (and its extension): ż = A z + B w,
+    z the block's states, w = (ζ, y1, y2, q, f1, f2) the held terms (measurements, then the
+    nominal model's η̇ term q and ξ̇i,2 terms fi), so that f(z, u) = A z + B w(z, u)."""
+    names, d, _ = ZOH[kind]
+    g = dict(zip(names, gains))
+    n = 1 + 2 * d
+    A, B = np.zeros((n, n)), np.zeros((n, 6))
+    A[0, 0], B[0, 0], B[0, 3] = -g["L_eta"], g["L_eta"], 1.0
+    letter = "h" if kind == "hgo" else "a"
+    for i in (1, 2):
+        eps = g[f"eps{i}"]
+        rows = [2 * i - 1, 2 * i] + ([4 + i] if d == 3 else [])  # ξ̂i1, ξ̂i2 [, σ̂i]
+        A[rows[0], rows[1]] = 1.0
+        if d == 3:
+            A[rows[1], rows[2]] = 1.0
+        B[rows[1], 3 + i] = 1.0
+        for k, r in enumerate(rows):
+            lk = g[f"{letter}{i}{k + 1}"] / eps ** (k + 1)
+            A[r, rows[0]] -= lk
+            B[r, i] += lk
+    return A, B
+
+
+def held(kind, x, u, p):
+    ng = len(ZOH[kind][0])
+    zeta, y2, q, f1, f2 = held_terms(x, u, p[ng:ng + 5])
+    return np.array([zeta, u[2], y2, q, f1, f2])
+
+
+@pytest.mark.parametrize("kind", ZOH)
+def test_the_written_out_linear_part_is_the_continuous_observer(kind):
+    """f(z, u) = A z + B w(z, u) at random points: observer_ab is the observer the blocks run
+    (so the next tests compare the zoh form with the continuous observer itself)."""
+    rng = np.random.default_rng(7)
+    for eps, _ in ZOH_SETTINGS:
+        cont = continuous(kind, eps1=eps, eps2=1.3 * eps)
+        p = kernel_vector(cont, {})
+        A, B = observer_ab(kind, p[:len(ZOH[kind][0])])
+        for _ in range(3):
+            x, u = rng.normal(size=cont.nstates), rng.normal(size=5)
+            np.testing.assert_allclose(cont.dynamics(0.0, x, u), A @ x + B @ held(kind, x, u, p),
+                                       rtol=1e-13, atol=1e-13 * np.abs(A).max())
+
+
+@pytest.mark.parametrize("kind", ZOH)
+@pytest.mark.parametrize("fresh", [1.0, 0.0])
+def test_zoh_step_is_cont2discrete_of_the_observers_linear_part(kind, fresh):
+    """The block's update kernel is x⁺ = Ad x + Bd w with (Ad, Bd) scipy's cont2discrete(A, B,
+    Ts, 'zoh') of the observer's linear part (its injection gains zeroed when meas_fresh = 0),
+    i.e. expm([[A, B], [0, 0]] Ts); a wrong coefficient layout or gain power fails it."""
+    rng = np.random.default_rng(3)
+    names = ZOH[kind][0]
+    for eps, Ts in ZOH_SETTINGS:
+        cont = continuous(kind, eps1=eps, eps2=0.7 * eps)
+        blk = discretize(cont, Ts, "zoh")
+        p, q = kernel_vector(blk, {}), kernel_vector(cont, {})
+        gains = np.array(q[:len(names)])
+        if not fresh:
+            gains[[k for k, n in enumerate(names) if not n.startswith("eps")]] = 0.0
+        A, B = observer_ab(kind, gains)
+        Ad, Bd, *_ = cont2discrete((A, B, np.eye(len(A)), 0), Ts, method="zoh")
+        Z = np.zeros((len(A) + 6,) * 2)
+        Z[:len(A), :len(A)], Z[:len(A), len(A):] = A, B
+        np.testing.assert_allclose(expm(Z * Ts)[:len(A)], np.hstack([Ad, Bd]), rtol=1e-12,
+                                   atol=1e-15)
+        for _ in range(3):
+            x, u = rng.normal(size=cont.nstates), np.append(rng.normal(size=5), fresh)
+            want = Ad @ x + Bd @ held(kind, x, u, p)
+            got = np.asarray(blk.kernels.update(0.0, x, u, p))
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("kind", ZOH)
+def test_sampled_linear_part_on_a_constant_input_is_the_exact_continuous_solution(kind):
+    """With the held terms w constant, the zoh form's maps (the block's coefficients, through
+    its chain kernels) iterated k times are the continuous observer's exact solution at k Ts,
+    z(t) = z* + V e^{Λt} V⁻¹ (z0 − z*), z* = −A⁻¹ B w (eigendecomposition, no expm), to
+    1e-12 in the scaled states εi^(k-1) ξ̂i,k (σ̂i itself is O(1/ε²) sensitive to rounding)."""
+    names, d, chain = ZOH[kind]
+    rng = np.random.default_rng(11)
+    for eps, Ts in ZOH_SETTINGS:
+        cont = continuous(kind, eps1=eps, eps2=0.7 * eps)
+        p = kernel_vector(discretize(cont, Ts, "zoh"), {})
+        ncont = len(kernel_vector(cont, {}))
+        o = 2 * ncont + 1  # the correcting set (hgo.py's layout)
+        A, B = observer_ab(kind, p[:len(names)])
+        w = rng.normal(size=6)
+        z0 = rng.normal(size=len(A))
+        chans = [[1, 2] + ([5] if d == 3 else []), [3, 4] + ([6] if d == 3 else [])]
+        # in the scaled states ε^(k-1) ξ̂i,k every entry of A is O(1/ε): V is well conditioned
+        scale = np.ones(len(A))
+        for i, rows in enumerate(chans):
+            scale[rows] = p[len(names) - 3 + i] ** np.arange(d)
+        lam, V = np.linalg.eig(scale[:, None] * A / scale)
+        star = -np.linalg.solve(A, B @ w)
+        c = np.linalg.solve(V, scale * (z0 - star))
+        width = d * d + 2 * d
+        z = z0.copy()
+        for k in range(1, 41):
+            new = np.empty_like(z)
+            new[0] = p[o] * z[0] + p[o + 1] * w[0] + p[o + 2] * w[3]
+            for i, rows in enumerate(chans):
+                new[rows] = chain(p, o + 3 + i * width, *z[rows], w[1 + i], w[4 + i])
+            z = new
+            exact = scale * star + (V @ (np.exp(lam * k * Ts) * c)).real  # scaled
+            np.testing.assert_allclose(scale * z, exact, rtol=1e-12,
+                                       atol=1e-12 * np.abs(exact).max())
 
 
 # ------------------------------------------------------------ prediction

@@ -9,9 +9,9 @@ the observers' error poles are fast: the paper's HGO at ε = 0.0025 has
 Each estimator owns its forms: its registry entry's
 :attr:`~nhcontrol.registry.EstimatorEntry.forms`, ``{method: form}`` with
 the recommended one first, ``form(block, Ts, name)`` making the discrete
-block from the continuous one (the HGO's and the extended HGO's ``"zoh"``
-live in their modules, the super-twisting observer's ``"implicit"`` in
-its). This module has what is generic:
+block from the continuous one (the HGO's and the extended HGO's ``"zoh"`` update
+kernels live in their modules, the super-twisting observer's
+``"implicit"`` form in its). This module has what is generic:
 
 ``"euler"`` (:func:`explicit_form`)
     Forward Euler of the block's continuous kernel f, x̂⁺ = x̂ + Ts f(x̂, u):
@@ -25,7 +25,9 @@ Both are built from any block with continuous kernels
 (:mod:`nhcontrol.blocks.compiled`), so an estimator registered with
 :func:`nhcontrol.register_estimator` gets them without writing them
 (:data:`GENERIC_FORMS`). Then the zero-order-hold maps (:func:`zoh_map`,
-:func:`zoh_chain`) that exact forms use, :func:`discrete_block` (a form's
+:func:`zoh_chain`) that exact forms use, the one "zoh" form of both
+high-gain observers (:func:`zoh_form`, their coefficients
+:func:`zoh_coefficients`), :func:`discrete_block` (a form's
 block from its update kernel and what that kernel reads after the
 continuous block's params) and :func:`discretize`, which picks the form.
 
@@ -52,7 +54,7 @@ from .common import ESTIMATOR_INPUTS, finite
 
 __all__ = ["DISCRETE_INPUTS", "GENERIC_FORMS", "discretize", "discrete_form", "form_of",
            "forms_of", "discrete_block", "explicit_form", "explicit_update", "zeroing",
-           "zoh_chain", "zoh_map"]
+           "zoh_chain", "zoh_coefficients", "zoh_form", "zoh_map", "zoh_set"]
 
 DISCRETE_INPUTS = ESTIMATOR_INPUTS + ("meas_fresh",)
 
@@ -222,6 +224,87 @@ def zoh_chain(poly, eps: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     B = np.zeros((n, 2))
     B[:, 0], B[1, 1] = gains, 1.0
     return zoh_map(A, B, Ts)
+
+
+def zoh_set(degree: int) -> int:
+    """How many coefficients one set of :func:`zoh_coefficients` has: 3 + 2 d (d + 2).
+
+    The η map (φ, γζ, γq), then per channel Φ (d × d) and Γ (d × 2): 19 for
+    the HGO (d = 2), 33 for the extended HGO (d = 3).
+    """
+    return 3 + 2 * degree * (degree + 2)
+
+
+def zoh_coefficients(gains, degree: int, Ts: float) -> np.ndarray:
+    """The "zoh" coefficients of one gain vector: the η map, then each channel's Φ, Γ.
+
+    ``gains``: per channel ``degree`` polynomial coefficients, then ε1, ε2
+    and Lη (the HGO's, degree 2, or the extended HGO's, degree 3). The η
+    map is that of η̂̇ = q + Lη (ζ − η̂) with (ζ, q) held (:func:`zoh_map`),
+    each channel's that of :func:`zoh_chain`; Φ and Γ row-major,
+    :func:`zoh_set` coefficients in all.
+    """
+    l_eta = gains[2 * degree + 2]
+    phi, gam = zoh_map(np.array([[-l_eta]]), np.array([[l_eta, 1.0]]), Ts)
+    out = [phi.ravel(), gam.ravel()]
+    for i in (0, 1):
+        phi, gam = zoh_chain(gains[i * degree:(i + 1) * degree], gains[2 * degree + i], Ts)
+        out += [phi.ravel(), gam.ravel()]
+    return np.concatenate(out)
+
+
+def zoh_form(update: Callable, degree: int, predict: Callable[[np.ndarray], np.ndarray], *,
+             name: str = "zoh_form", doc: str | None = None) -> Callable:
+    """The ``"zoh"`` form of a high-gain observer block with channels of order ``degree``.
+
+    One construction for the HGO (degree 2) and the extended HGO (degree 3):
+    the kernel vector after the continuous block's params ``q`` is
+    ``[predict(q), Ts, zoh_coefficients(q), zoh_coefficients(predict(q))]``
+    (:func:`zoh_coefficients`: the correcting set, then the predicting one),
+    which ``update`` reads.
+
+    Parameters
+    ----------
+    update : numba function
+        The form's update kernel ``update(t, x, u, p)``, e.g.
+        :func:`~nhcontrol.blocks.estimators.hgo.hgo_zoh_update`.
+    degree : int
+        The order of each output channel's chain (2 or 3).
+    predict : callable
+        ``predict(q) -> q``: the params of a step without a fresh
+        measurement (:func:`zeroing` of the injection gains).
+    name, doc : str, optional
+        The form's ``__name__`` and ``__doc__``.
+
+    Returns
+    -------
+    callable
+        ``form(block, Ts, name) -> NonlinearIOSystem`` (:func:`discrete_block`).
+
+    Examples
+    --------
+    The HGO's form (:data:`~nhcontrol.blocks.estimators.hgo.HGO_FORMS`), its
+    last two sets the correcting and the predicting coefficients:
+
+    >>> from nhcontrol.blocks.estimators import discrete, hgo
+    >>> form = discrete.zoh_form(hgo.hgo_zoh_update, 2, discrete.zeroing([0, 1, 2, 3, 6]))
+    >>> blk = form(hgo.hgo_estimator(), 1e-3)
+    >>> p, n = blk.kernel_params({}), discrete.zoh_set(2)
+    >>> blk.dt, blk.discretization, n
+    (0.001, 'zoh', 19)
+    >>> bool((p[-2 * n:-n] == discrete.zoh_coefficients(p[:7], 2, 1e-3)).all())
+    True
+    """
+    def form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
+        def derived(q):
+            predicting = predict(q)
+            return np.concatenate([predicting, [Ts], zoh_coefficients(q, degree, Ts),
+                                   zoh_coefficients(predicting, degree, Ts)])
+        return discrete_block(block, Ts, update, derived, "zoh", name)
+    form.__name__ = form.__qualname__ = name
+    form.__doc__ = doc or (f"The zoh form (:func:`zoh_form`) of a degree-{degree} "
+                           f"high-gain observer block.")
+    return form
 
 
 # ------------------------------------------------------------ the blocks

@@ -19,7 +19,7 @@ from .common import (
     observer_block,
     validate_observer_gains,
 )
-from .discrete import discrete_block, discretize, explicit_form, explicit_update, zeroing
+from .discrete import discretize, explicit_form, explicit_update, zeroing, zoh_form, zoh_set
 from .hgo import (
     HGO_POSTURE,
     HGO_STATES,
@@ -27,7 +27,6 @@ from .hgo import (
     hgo_estimator,
     hgo_gains,
     hgo_initial_state,
-    zoh_coefficients,
 )
 
 __all__ = ["EHGO_STATES", "EHGO_GAIN_NAMES", "EHGO_PREFIX", "EHGO_TRACKING", "EHGO_POSTURE",
@@ -278,7 +277,7 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
 # each channel's Φ (3 × 3) then Γ (3 × 2): 3 + 2 × 15 coefficients a set.
 
 _NP = len(EHGO_GAIN_NAMES) + 5
-_ZOH_SET = 3 + 2 * 15
+_ZOH_SET = zoh_set(3)
 #: The injection gains (a11 … a23, L_eta), zeroed in the predicting params.
 _PREDICT = zeroing([0, 1, 2, 3, 4, 5, 8])
 
@@ -302,13 +301,10 @@ def ehgo_zoh_update(t, x, u, p):
     return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2, c1, c2
 
 
-def ehgo_zoh_form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
-    """The "zoh" form (:func:`ehgo_zoh_update`) of an :func:`ehgo_estimator` block."""
-    def derived(q):
-        predicting = _PREDICT(q)
-        return np.concatenate([predicting, [Ts], zoh_coefficients(q, 3, Ts),
-                               zoh_coefficients(predicting, 3, Ts)])
-    return discrete_block(block, Ts, ehgo_zoh_update, derived, "zoh", name)
+ehgo_zoh_form = zoh_form(ehgo_zoh_update, 3, _PREDICT, name="ehgo_zoh_form",
+                         doc='The "zoh" form (:func:`ehgo_zoh_update`) of an '
+                             ':func:`ehgo_estimator` block (:func:`~nhcontrol.blocks.'
+                             'estimators.discrete.zoh_form`, degree 3).')
 
 
 ehgo_euler_update = explicit_update(ehgo_block_rhs_tuple, len(EHGO_STATES), _NP, 5, "euler",

@@ -25,13 +25,13 @@ from .common import (
     validate_observer_gains,
 )
 from .discrete import (
-    discrete_block,
     discretize,
     explicit_form,
     explicit_update,
     zeroing,
-    zoh_chain,
-    zoh_map,
+    zoh_coefficients,
+    zoh_form,
+    zoh_set,
 )
 
 __all__ = ["HGO_STATES", "HGO_GAIN_NAMES", "HGO_PREFIX", "HGO_TRACKING", "HGO_POSTURE", "hgo_rhs",
@@ -259,10 +259,10 @@ def hgo_gains(kind: str = "tracking", eps: float | None = None) -> dict[str, flo
 # the nominal model), the same with the injection gains zeroed (the prediction,
 # for a sample without a fresh measurement), Ts, then for "zoh" per set,
 # correcting then predicting, the η map (φ, γζ, γq) and each channel's Φ then Γ
-# (row-major): 3 + 2 × 8 coefficients a set.
+# (row-major): 3 + 2 × 8 coefficients a set (discrete.zoh_coefficients, zoh_form).
 
 _NP = len(HGO_GAIN_NAMES) + 5
-_ZOH_SET = 3 + 2 * 8
+_ZOH_SET = zoh_set(2)
 #: The injection gains (h11 … h22, L_eta), zeroed in the predicting params.
 _PREDICT = zeroing([0, 1, 2, 3, 6])
 
@@ -291,28 +291,10 @@ def hgo_zoh_update(t, x, u, p):
     return p[o] * x[0] + p[o + 1] * zeta + p[o + 2] * q, a1, b1, a2, b2
 
 
-def zoh_coefficients(gains, degree: int, Ts: float) -> np.ndarray:
-    """The "zoh" coefficients of one gain vector: the η map, then each channel's Φ, Γ.
-
-    ``gains``: per channel ``degree`` polynomial coefficients, then ε1, ε2
-    and Lη (the HGO's, degree 2, or the extended HGO's, degree 3).
-    """
-    l_eta = gains[2 * degree + 2]
-    phi, gam = zoh_map(np.array([[-l_eta]]), np.array([[l_eta, 1.0]]), Ts)
-    out = [phi.ravel(), gam.ravel()]
-    for i in (0, 1):
-        phi, gam = zoh_chain(gains[i * degree:(i + 1) * degree], gains[2 * degree + i], Ts)
-        out += [phi.ravel(), gam.ravel()]
-    return np.concatenate(out)
-
-
-def hgo_zoh_form(block, Ts: float, name: str | None = None) -> ct.NonlinearIOSystem:
-    """The "zoh" form (:func:`hgo_zoh_update`) of an :func:`hgo_estimator` block."""
-    def derived(q):
-        predicting = _PREDICT(q)
-        return np.concatenate([predicting, [Ts], zoh_coefficients(q, 2, Ts),
-                               zoh_coefficients(predicting, 2, Ts)])
-    return discrete_block(block, Ts, hgo_zoh_update, derived, "zoh", name)
+hgo_zoh_form = zoh_form(hgo_zoh_update, 2, _PREDICT, name="hgo_zoh_form",
+                        doc='The "zoh" form (:func:`hgo_zoh_update`) of an '
+                            ':func:`hgo_estimator` block (:func:`~nhcontrol.blocks.'
+                            'estimators.discrete.zoh_form`, degree 2).')
 
 
 hgo_euler_update = explicit_update(hgo_block_rhs_tuple, len(HGO_STATES), _NP, 5, "euler",
