@@ -300,11 +300,9 @@ def backstepping_controller(gains: BacksteppingGains | BSMCGains | None = None,
         The nominal model (params ``ctrl_r`` …).
     name : str
         Block name.
-    model : optional
-        The system's model (``SystemEntry.model()``), whose normal-form
-        primitive the kernels call (:mod:`nhcontrol.systems.model`);
-        default the WMR's closed forms. ``nominal`` is then that system's
-        parameters.
+    model : WMRModel or DerivedModel, optional
+        The system the kernels run on (``SystemEntry.model()``; default the
+        WMR), ``nominal`` its parameters: see :doc:`/generic`.
 
     Returns
     -------

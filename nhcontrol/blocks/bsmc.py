@@ -367,11 +367,9 @@ def bsmc_controller(gains: BSMCGains | None = None, nominal: WMRParameters | Non
         The nominal model the controller believes in (params ``ctrl_r`` …).
     name : str
         Block name.
-    model : optional
-        The system's model (``SystemEntry.model()``), whose normal-form
-        primitive the kernels call (:mod:`nhcontrol.systems.model`);
-        default the WMR's closed forms. ``nominal`` is then that system's
-        parameters.
+    model : WMRModel or DerivedModel, optional
+        The system the kernels run on (``SystemEntry.model()``; default the
+        WMR), ``nominal`` its parameters: see :doc:`/generic`.
 
     Returns
     -------

@@ -217,11 +217,9 @@ def ehgo_estimator(a11: float = EHGO_TRACKING["a11"], a12: float = EHGO_TRACKING
         Initial pose guess, as in :func:`hgo_estimator`; σ̂ starts at 0.
     name : str
         Block name.
-    model : optional
-        The system's model (``SystemEntry.model()``), whose normal-form
-        primitive the kernels call (:mod:`nhcontrol.systems.model`);
-        default the WMR's closed forms. ``p0`` is then that system's
-        parameters.
+    model : WMRModel or DerivedModel, optional
+        The system the kernels run on (``SystemEntry.model()``; default the
+        WMR), ``p0`` its parameters: see :doc:`/generic`.
 
     Returns
     -------

@@ -186,11 +186,9 @@ def hgo_estimator(h11: float = 2.0, h12: float = 3.0, h21: float = 6.0, h22: flo
         (python-control blocks carry no initial state of their own).
     name : str
         Block name.
-    model : optional
-        The system's model (``SystemEntry.model()``), whose normal-form
-        primitive the kernels call (:mod:`nhcontrol.systems.model`);
-        default the WMR's closed forms. ``p0`` is then that system's
-        parameters.
+    model : WMRModel or DerivedModel, optional
+        The system the kernels run on (``SystemEntry.model()``; default the
+        WMR), ``p0`` its parameters: see :doc:`/generic`.
 
     Returns
     -------

@@ -266,11 +266,9 @@ def sta_estimator(k11: float = STA_TRACKING["k11"], k12: float = STA_TRACKING["k
         initial state of their own).
     name : str
         Block name.
-    model : optional
-        The system's model (``SystemEntry.model()``), whose normal-form
-        primitive the kernels call (:mod:`nhcontrol.systems.model`);
-        default the WMR's closed forms. ``p0`` is then that system's
-        parameters.
+    model : WMRModel or DerivedModel, optional
+        The system the kernels run on (``SystemEntry.model()``; default the
+        WMR), ``p0`` its parameters: see :doc:`/generic`.
 
     Returns
     -------
