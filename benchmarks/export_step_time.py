@@ -13,8 +13,8 @@ are wired to a replay block that outputs the stored sequence's measured pose and
 ``meas_fresh``, and that loop goes through the fast path's compiler
 (:func:`nhcontrol.fast.compile.compile_loop`, the same generated ``sample_step`` a
 simulation's ``run_samples`` calls once a sample). A compiled driver calls
-``sample_step`` over the sequence; per run, the time of the same driver over the loop
-of the replay and the reference alone is subtracted (as the C subtracts
+``sample_step`` over the sequence; per run, the CPU time of a compiled loop of the
+reference's and the replay's output kernels alone is subtracted (as the C subtracts
 ``nhc_reference``), and the median of the runs is taken. The replayed loop's double
 commands are compared with the C's (``main sequence.csv``): it is the same step.
 
@@ -138,10 +138,11 @@ def reference_driver(reference_out):
 
 
 def _ns(fn, times, *args) -> tuple[float, object]:
-    """Nanoseconds per sample of ``fn(times, *args)``, and what it returned."""
-    start = time.perf_counter_ns()
+    """CPU nanoseconds per sample of ``fn(times, *args)`` (the process's time, as main.c's
+    clock()), and what it returned."""
+    start = time.process_time_ns()
     result = fn(times, *args)
-    return (time.perf_counter_ns() - start) / times.size, result
+    return (time.process_time_ns() - start) / times.size, result
 
 
 def numba_step_time(mod, folder: Path, runs: int) -> tuple[float, float, float]:
@@ -191,10 +192,10 @@ def main(runs: int = 9) -> str:
                 cells.append(step_time(folder, precision, runs))
                 if precision == "double":
                     fast = numba_step_time(mod, folder, runs)
+            dtau = f"{fast[2]:.1e}" if fast[2] else "0"
             rows.append(f"| {label} | {cells[0][0]:.0f} | {cells[1][0]:.0f} | {fast[0]:.0f} | "
                         f"{cells[0][0] / fast[0]:.2f} | {cells[1][0] / fast[0]:.2f} | "
-                        f"{cells[0][1]:.0f} / {cells[1][1]:.0f} / {fast[1]:.0f} | "
-                        f"{fast[2]:.1e} |")
+                        f"{cells[0][1]:.0f} / {cells[1][1]:.0f} / {fast[1]:.0f} | {dtau} |")
     cpu = platform.processor() or platform.machine()
     return "\n".join([
         "# The C export: host time per step, and the toolbox's compiled step",
@@ -207,9 +208,11 @@ def main(runs: int = 9) -> str:
         "",
         "numba: the same blocks (estimator, controller, delay) stepped by the fast path's "
         "compiled `sample_step` (`nhcontrol.fast.compile`, what a simulation runs once a "
-        "sample), fed by a replay of the same sequence; per run the time of the replay and "
-        "reference alone is subtracted, and the median of the runs taken, in this run. "
-        "max |Δτ|: the replayed loop's commands against the C double build's [N·m].",
+        "sample), fed by a replay of the same sequence, in the same run: CPU time per "
+        "sample (`time.process_time_ns`, as `clock()`), the reference's and the replay's "
+        "outputs timed apart and subtracted per run, the median of the runs. "
+        "max \\|Δτ\\|: the replayed loop's commands against the C double build's [N·m] "
+        "(0: the same step).",
         "",
         "| module | C double ns/step | C float ns/step | numba ns/step | C double / numba | "
         "C float / numba | reference ns (C double / C float / numba + replay) | "

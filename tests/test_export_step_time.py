@@ -19,13 +19,12 @@ _spec.loader.exec_module(bench)
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 
-@pytest.mark.parametrize("settings", [dict(), dict(robot="turtlebot3_burger", delay=1e-3)],
-                         ids=["hgo", "burger-delay"])
-def test_replayed_compiled_step_commands_what_the_c_step_commands(tmp_path, settings):
+def test_replayed_compiled_step_commands_what_the_c_step_commands(tmp_path):
     """The firmware blocks on the fast path, fed the stored sequence, give the C double
-    build's commands exactly (the delay line included). The times of so short a sequence
-    are clock() noise: only their being numbers is checked."""
-    mod = export_c(out=tmp_path, sequence_seconds=0.2, **settings)
+    build's commands exactly: the Burger's module, BSMC + HGO (zoh) and the one-sample
+    delay line (about 10 s, most of it compiling the replayed loop). The times of so short
+    a sequence are clock() noise: only their being numbers is checked."""
+    mod = export_c(out=tmp_path, sequence_seconds=0.2, robot="turtlebot3_burger", delay=1e-3)
     c_ns, c_ref = bench.step_time(tmp_path, "double", 1)
     ns, ref, dtau = bench.numba_step_time(mod, tmp_path, 1)
     assert dtau == 0.0
