@@ -29,7 +29,7 @@ from .discrete import (
     explicit_form,
     explicit_update,
     zeroing,
-    zoh_coefficients,
+    zoh_coefficients,  # defined in discrete.py now; still exported here
     zoh_form,
     zoh_set,
 )
