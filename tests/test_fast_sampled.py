@@ -200,3 +200,21 @@ def test_the_sampled_loop_tends_to_the_continuous_loop_at_first_order():
     ratios = np.array(gaps[:-1]) / np.array(gaps[1:])
     assert np.all((ratios > 1.8) & (ratios < 3.0)) and ratios[-1] < 2.5, (gaps, ratios)
     assert np.all(np.diff(ratios) < 0), ratios  # towards first order
+
+
+def test_a_sampled_loop_without_states_compiles_and_matches_python_control():
+    """A loop of static blocks only (a sampled reference): no state to update, the same
+    outputs as python-control's stepping."""
+    from types import SimpleNamespace
+
+    from nhcontrol.blocks import reference_generator
+    from nhcontrol.sampled import sampled
+
+    Ts = 0.01
+    loop = ct.interconnect([sampled(reference_generator("circle"), Ts)],
+                           outlist=["x_ref", "y_ref", "theta_ref"], dt=Ts, check_unused=False)
+    t = np.arange(0.0, 0.5 + 1e-9, Ts)
+    states, outputs, bad, spent = fast.step_samples(
+        fast.fast_loop(SimpleNamespace(loop=loop, x0=np.zeros(0))), t)
+    assert bad == -1 and not spent and states.shape == (t.size, 0)
+    np.testing.assert_array_equal(outputs, ct.input_output_response(loop, t, 0).outputs)

@@ -305,7 +305,7 @@ def _views(blocks, n_prm, header, tables):
 def _guarded(views, body, on_fault, result="0") -> list[str]:
     """A function body: the views, then ``body`` in a try whose except returns ``on_fault``."""
     return ([f"    {ln}" for ln in views] + ["    site = 0", "    try:"]
-            + [f"        {ln}" for ln in body]
+            + ([f"        {ln}" for ln in body] or ["        pass"])  # a loop without states
             + ["    except Exception:  # a kernel raised", f"        return {on_fault}",
                f"    return {result}"])
 
