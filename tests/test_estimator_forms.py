@@ -258,7 +258,7 @@ def estimator_names_in_code():
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE).as_posix()
-        if rel.startswith(ALLOWED_DIRS):
+        if rel.startswith(ALLOWED_DIRS) or "__pycache__" in path.parts:  # generated loops
             continue
         tree = ast.parse(path.read_text(encoding="utf-8"))
         skip = _docstrings(tree) | _defaults(tree) | _registrations(tree)
