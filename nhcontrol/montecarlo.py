@@ -77,7 +77,7 @@ from .spec import resolve
 from .systems.wmr import WMRParameters
 
 __all__ = ["montecarlo", "MonteCarloResult", "draw_parameters", "noise_seed_of", "draw_tasks",
-           "run_chunk", "ChunkTask", "ChunkResult", "PERCENTILES"]
+           "run_chunk", "run_tasks", "ChunkTask", "ChunkResult", "PERCENTILES"]
 
 #: Percentiles reported in the summary.
 PERCENTILES = (0, 5, 25, 50, 75, 95, 100)
@@ -543,7 +543,7 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
         tasks = with_noise_seeds(tasks, setup, spec.seed)
 
     start = time.perf_counter()
-    results = _run_tasks(tasks, executor, workers, n, progress)
+    results = run_tasks(tasks, executor, workers, progress)
     wall = time.perf_counter() - start
 
     table, traces = _assemble(tasks, results)
@@ -670,10 +670,48 @@ def with_noise_seeds(tasks: list[ChunkTask], setup, noise_root: int) -> list[Chu
             for t in tasks]
 
 
-def _run_tasks(tasks, executor, workers, n, progress) -> list[ChunkResult]:
-    """Run the chunks on the executor, in completion order, with a progress bar;
-    a chunk that fails as a whole is retried once (:func:`_retry`), then recorded lost."""
+def run_tasks(tasks, executor=None, workers: int = 1, progress=None) -> list[ChunkResult]:
+    """Run the chunks ``tasks`` (:func:`draw_tasks`); their results, in the tasks' order.
+
+    The one way draws are run, by :func:`montecarlo` and by the tuner. The loop is
+    compiled here first (:func:`warm`), then the chunks run on ``executor`` (any
+    ``concurrent.futures`` executor), or, without one, on ``workers`` threads (1: here).
+    A chunk that fails as a whole (a worker that died) is retried once, then its draws
+    are recorded lost (status ``lost``); a draw that raises is its own failed row.
+
+    Parameters
+    ----------
+    tasks : list of ChunkTask
+    executor : concurrent.futures.Executor, optional
+    workers : int
+        Threads when no ``executor`` is given (1: here, in this thread).
+    progress : bool, optional
+        A bar of the draws done (None: only on a terminal).
+
+    Returns
+    -------
+    list of ChunkResult
+        One per task, in the order of ``tasks`` whatever the order of completion.
+
+    Examples
+    --------
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> import nhcontrol
+    >>> from nhcontrol.checks import output_times
+    >>> from nhcontrol.fast import fast_loop
+    >>> from nhcontrol.montecarlo import draw_tasks, run_tasks
+    >>> spec = nhcontrol.resolve("circle", t_final=0.5, uncertainty=0.0)
+    >>> tasks = draw_tasks(fast_loop(nhcontrol.build(spec)), spec, range(3), seed=0,
+    ...                    uncertainty=0.2, chunk_size=2, timepts=output_times(0.5, 0.01),
+    ...                    tolerances=(1e-6, 1e-8, 0.01, 1e3), transient=0.25)
+    >>> here = run_tasks(tasks, progress=False)
+    >>> with ThreadPoolExecutor(2) as pool:
+    ...     there = run_tasks(tasks, pool, progress=False)
+    >>> [r.rows == s.rows for r, s in zip(here, there)]
+    [True, True]
+    """
     from tqdm.auto import tqdm
+    n = sum(len(t.indices) for t in tasks)
     warm(tasks[0])
     results: list = [None] * len(tasks)
     failed: dict = {}

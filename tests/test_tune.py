@@ -393,6 +393,28 @@ def test_the_draws_run_on_any_executor_with_the_same_costs():
     assert [r["cost"] for r in dask.trials] == costs
 
 
+def test_a_worker_killed_under_a_trial_costs_its_chunk_not_the_trial(monkeypatch):
+    """The tuner runs its draws on montecarlo's runner: a chunk whose worker dies twice is
+    recorded lost (so the cost is NaN and the trial is rejected by name), the other draws
+    are those of a run without the fault."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from nhcontrol.outcomes import Outcome
+    from nhcontrol.tuning import evaluate
+
+    spec = nhcontrol.resolve("posture", t_final=2.0)
+    here = evaluate(spec, 6, seed=11, uncertainty=0.2)
+    monkeypatch.setenv("NHCONTROL_FAULT", "SIGKILL@montecarlo:chunk:0")  # in every process
+    with ProcessPoolExecutor(max_workers=2, mp_context=get_context("fork")) as pool:
+        killed = evaluate(spec, 6, seed=11, uncertainty=0.2, executor=pool)
+    np.testing.assert_array_equal(killed.table["status"], [Outcome.LOST] * 2 + [Outcome.OK] * 4)
+    for name in here.table:
+        np.testing.assert_array_equal(killed.table[name][2:], here.table[name][2:], err_msg=name)
+    assert killed.failed == 2 and all("worker died" in c for c in killed.causes)
+    assert np.isnan(killed.percentile("final_position_error", 95))
+
+
 @pytest.mark.slow
 def test_a_derived_system_defined_here_is_tuned_end_to_end():
     """The issue's user system (the body drive that test_user_system.py defines from its

@@ -10,8 +10,8 @@ of the evaluation's noise seed and i, as ``montecarlo(noise_per_draw=True)``
 Every trial sees the same draws, so trials differ by their gains alone
 (common random numbers), and a draw's metrics are those ``nhcontrol
 montecarlo`` gives for the same seeds and settings: the draws run on
-montecarlo's own runner, :func:`nhcontrol.montecarlo.run_chunk`, without
-traces.
+montecarlo's own runner, :func:`nhcontrol.montecarlo.run_tasks`, without
+traces (a chunk a dead worker lost is retried once, as in ``montecarlo``).
 
 Per draw the metrics of :func:`nhcontrol.metrics.metrics` (after the transient
 ``min(5 s, t_final / 2)``, as ``montecarlo``, on its output grid of 10 ms),
@@ -53,8 +53,7 @@ from ..montecarlo import (
     draw_tasks,
     metric_names,
     noise_seed_of,
-    run_chunk,
-    warm,
+    run_tasks,
     with_noise_seeds,
 )
 from ..run import RUN_DEFAULTS
@@ -243,14 +242,7 @@ def evaluate(spec, draws: int, seed: int, uncertainty: float, executor: Executor
         if noise_per_draw and _seeded(spec):  # each draw's noise tables into the one loop
             tasks = with_noise_seeds(tasks, setup, spec.seed)
     start = time.perf_counter()
-    warm(tasks[0])
-    if executor is None and n_workers > 1:
-        with ThreadPoolExecutor(max_workers=n_workers) as pool:
-            results = list(pool.map(run_chunk, tasks))
-    elif executor is None:
-        results = [run_chunk(t) for t in tasks]
-    else:
-        results = [f.result() for f in [executor.submit(run_chunk, t) for t in tasks]]
+    results = run_tasks(tasks, executor, n_workers, progress=False)
     seconds = time.perf_counter() - start
     rows = [r for res in results for r in res.rows]
     # the same columns whatever the outcome (every draw may have failed)
