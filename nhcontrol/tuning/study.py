@@ -21,12 +21,14 @@ worker, by the trials under way when it reached them).
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 import math
 import os
 import socket
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 from ..checks import number, whole
 from ..checks import seed as check_seed
@@ -69,6 +71,68 @@ __all__ = ["tune", "ERROR_METRICS"]
 #: The metrics the error term may be (:func:`nhcontrol.metrics.metrics`), SI units.
 ERROR_METRICS = ("final_position_error", "max_position_error", "rms_position_error",
                  "max_heading_error", "final_heading_error")
+
+
+# ------------------------------------------------------------------ the run
+
+@dataclass(frozen=True)
+class _Run:
+    """The checked settings of one :func:`tune` run: built once by :func:`tune` and given
+    to its steps (with the draws' executor by :func:`_pooled`).
+
+    :meth:`evaluate` runs draws of a loop, :meth:`cost` scores them
+    (:func:`~nhcontrol.tuning.cost.robust_cost`, looked up in this module).
+    """
+
+    # the loop: spec_of(ctrl, est, noise) with these gains (None: the entry's) and noise
+    # seed; base, its baseline (spec_of(None, None)); space, the gains tuned
+    spec_of: Callable
+    base: object
+    space: object
+    # the constraints; refusal: why the analysis does not apply (None: it does)
+    constraints: Constraints
+    refusal: str | None
+    # the cost: P_percentile of the error metric + weights; or several objectives
+    error: str
+    percentile: float
+    weights: dict
+    objectives: list
+    # the tuning's draws, and the held-out and recheck draws (seeds other than seed)
+    draws: int
+    seed: int
+    noise_seed: int
+    noise_per_draw: bool
+    uncertainty: float
+    holdout_seed: int
+    holdout_draws: int
+    recheck: int
+    recheck_draws: int
+    recheck_seed: int
+    # the study: trials, the target of finished ones; sampler, its kind; its name and URL
+    trials: int
+    sampler: str
+    name: str
+    url: str
+    # the draws' executor (None: a pool of workers threads in _pooled, else this thread)
+    executor: object
+    workers: int | None
+    # the record: the command line, and the start (time.perf_counter)
+    command: str | None
+    start: float
+
+    @property
+    def multi(self) -> bool:
+        """Several objectives (NSGA-II, a Pareto front)."""
+        return len(self.objectives) > 1
+
+    def evaluate(self, spec, n: int, seed: int) -> Evaluation:
+        """``n`` draws of the loop ``spec`` from ``seed``, on the run's executor."""
+        return evaluate(spec, n, seed, self.uncertainty, executor=self.executor,
+                        noise_per_draw=self.noise_per_draw)
+
+    def cost(self, ev: Evaluation) -> dict:
+        """The robust cost's terms of the draws ``ev`` (:func:`robust_cost`)."""
+        return robust_cost(ev, self.error, self.percentile, self.weights)
 
 
 # ----------------------------------------------------------------------- tune
@@ -211,11 +275,9 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
                          "a relative half-width in [0, 1)")
     percentile = number("percentile", percentile, lambda v: 0 < v <= 100, "in (0, 100]")
     weights, objectives, kind = _check_cost(weights, objectives, sampler)
-    holdout_seed, holdout_draws, recheck, recheck_draws, recheck_seed = _check_other_draws(
-        seed, draws, holdout_seed, holdout_draws, recheck, recheck_draws)
-    if not isinstance(study, str) or not study.strip():
-        raise ParameterError(f"study must be a name, got {study!r}")
-    name = study.strip()
+    other_draws = _check_other_draws(seed, draws, holdout_seed, holdout_draws, recheck,
+                                     recheck_draws)
+    name = _check_name(study)
     if workers is not None:
         workers = whole("workers", workers, 1)
     constraints = _check_constraints(constraints)
@@ -225,41 +287,46 @@ def tune(reference=None, *, system=None, controller=None, estimator=None, robot=
     base = spec_of(None, None)
     space = search_space(base, space)
     error = _check_error(error, base)
-    refusal = analysis_refusal_of(base)
-    if constraints.margins and refusal is not None:
-        raise ParameterError(f"{', '.join(f'min_{k}' for k in constraints.margins)} cannot "
-                             f"apply: {refusal}")
-
+    refusal = _check_analysis(base, constraints)
     url = storage_url(storage, out)
     _prepare_out(out, storage)
-    record = settings_record(base, space, dict(
-        trials=trials, draws=draws, seed=seed, noise_seed=noise_seed,
-        noise_per_draw=bool(noise_per_draw), uncertainty=uncertainty,
-        error=error, percentile=percentile, weights=weights, objectives=objectives,
-        constraints=constraints.record(), sampler=kind))
+    run = _Run(spec_of=spec_of, base=base, space=space, constraints=constraints,
+               refusal=refusal, error=error, percentile=percentile, weights=weights,
+               objectives=objectives, trials=trials, draws=draws, seed=seed,
+               noise_seed=noise_seed, noise_per_draw=bool(noise_per_draw),
+               uncertainty=uncertainty, **other_draws, sampler=kind, name=name, url=url,
+               executor=executor, workers=workers, command=command, start=start)
+    record = _settings_record(run)
     storage_obj = open_storage(url)
     baseline_params = space.baseline_params() if space.baseline_inside() else None
-    with _result_set(out, len(objectives) > 1) as rs:
-        the_study = open_study(storage_obj, url, name, record, ["minimize"] * len(objectives),
-                               reseeded_sampler(kind, seed), baseline_params)
-        worker = _worker_of(the_study)
-        with _draws_runner(executor, workers, noise_per_draw) as draws_of:
-            limits, baseline_eval = _limits(constraints, base, draws, seed, uncertainty,
-                                            draws_of, error, percentile, weights)
-            objective = _objective(spec_of, base, space, constraints, refusal is None, draws,
-                                   seed, uncertainty, draws_of, error, percentile, weights,
-                                   objectives, limits, worker)
-            _optimize(the_study, objective, trials, progress, len(objectives) > 1)
-            chosen = _recheck(the_study, space, spec_of, objectives, recheck, recheck_draws,
-                              recheck_seed, noise_seed + 2, uncertainty, draws_of, error,
-                              percentile, weights, limits, constraints)
-            result = _result(the_study, base, space, spec_of, objectives, error, percentile,
-                             weights, draws, seed, noise_seed, holdout_seed, holdout_draws,
-                             uncertainty, draws_of, constraints, refusal, record, url,
-                             name, kind, trials, baseline_eval, command, start, chosen)
+    with _result_set(out, run.multi) as rs:
+        result = _run_study(run, storage_obj, record, baseline_params, progress)
         if rs is not None:
             result.write_into(rs)
     return result
+
+
+def _settings_record(run: _Run) -> dict:
+    """The settings stored with the study (a stored study with others is refused)."""
+    return settings_record(run.base, run.space, dict(
+        trials=run.trials, draws=run.draws, seed=run.seed, noise_seed=run.noise_seed,
+        noise_per_draw=run.noise_per_draw, uncertainty=run.uncertainty,
+        error=run.error, percentile=run.percentile, weights=run.weights,
+        objectives=run.objectives, constraints=run.constraints.record(),
+        sampler=run.sampler))
+
+
+def _run_study(run: _Run, storage, record: dict, baseline_params, progress) -> TuneResult:
+    """Open the study in ``storage`` (its first trial ``baseline_params``), run its trials,
+    choose the best gains and judge them."""
+    study = open_study(storage, run.url, run.name, record, ["minimize"] * len(run.objectives),
+                       reseeded_sampler(run.sampler, run.seed), baseline_params)
+    worker = _worker_of(study)
+    with _pooled(run) as run:
+        limits, baseline_eval = _limits(run)
+        _optimize(study, _objective(run, limits, worker), run.trials, progress, run.multi)
+        chosen = _recheck(study, run, limits)
+        return _result(study, run, record, baseline_eval, chosen)
 
 
 # ------------------------------------------------------------- tune's steps
@@ -304,9 +371,10 @@ def _check_objectives(objectives) -> list[str]:
 
 
 def _check_other_draws(seed: int, draws: int, holdout_seed, holdout_draws, recheck,
-                       recheck_draws) -> tuple[int, int, int, int, int]:
-    """The held-out and the recheck draws: ``(holdout_seed, holdout_draws, recheck,
-    recheck_draws, recheck_seed)``, each seed other than the tuning's."""
+                       recheck_draws) -> dict:
+    """The held-out and the recheck draws: ``holdout_seed``, ``holdout_draws``,
+    ``recheck``, ``recheck_draws``, ``recheck_seed`` (:class:`_Run`'s fields), each seed
+    other than the tuning's."""
     holdout_seed = seed + 1 if holdout_seed is None else check_seed(holdout_seed,
                                                                      "holdout_seed")
     if holdout_seed == seed:
@@ -318,7 +386,14 @@ def _check_other_draws(seed: int, draws: int, holdout_seed, holdout_draws, reche
     recheck_draws = draws if recheck_draws is None else whole(
         "recheck_draws", recheck_draws, 1, what="a whole number of draws >= 1")
     recheck_seed = next(k for k in range(seed + 2, seed + 5) if k not in (seed, holdout_seed))
-    return holdout_seed, holdout_draws, recheck, recheck_draws, recheck_seed
+    return dict(holdout_seed=holdout_seed, holdout_draws=holdout_draws, recheck=recheck,
+                recheck_draws=recheck_draws, recheck_seed=recheck_seed)
+
+
+def _check_name(study) -> str:
+    if not isinstance(study, str) or not study.strip():
+        raise ParameterError(f"study must be a name, got {study!r}")
+    return study.strip()
 
 
 def _check_constraints(constraints) -> Constraints:
@@ -359,6 +434,15 @@ def _check_error(error: str | None, base) -> str:
     return error
 
 
+def _check_analysis(base, constraints: Constraints) -> str | None:
+    """Why the analysis does not apply to ``base`` (None: it does); refused with margins."""
+    refusal = analysis_refusal_of(base)
+    if constraints.margins and refusal is not None:
+        raise ParameterError(f"{', '.join(f'min_{k}' for k in constraints.margins)} cannot "
+                             f"apply: {refusal}")
+    return refusal
+
+
 def _prepare_out(out, storage) -> None:
     """Check ``out`` for the result set; make it for the default storage, its ``study.db``."""
     if out is None:
@@ -393,31 +477,32 @@ def _worker_of(study) -> str:
 
 
 @contextmanager
-def _draws_runner(executor, workers, noise_per_draw: bool):
-    """``draws_of(spec, n, seed, uncertainty)``: a trial's draws on ``executor``, else on a
-    pool of ``workers`` threads of its own (shut down on leaving), else in this thread."""
+def _pooled(run: _Run):
+    """``run`` with its draws' executor: its own, else a pool of ``workers`` threads of its
+    own (shut down on leaving), else None (the draws run in this thread)."""
     own_pool = None
-    if executor is None and cpu_workers(workers) > 1:
+    if run.executor is None and cpu_workers(run.workers) > 1:
         from concurrent.futures import ThreadPoolExecutor
-        own_pool = ThreadPoolExecutor(max_workers=cpu_workers(workers))
+        own_pool = ThreadPoolExecutor(max_workers=cpu_workers(run.workers))
     try:
-        yield functools.partial(evaluate, executor=executor or own_pool,
-                                noise_per_draw=noise_per_draw)
+        yield dataclasses.replace(run, executor=run.executor or own_pool)
     finally:
         if own_pool is not None:
             own_pool.shutdown(cancel_futures=True)
 
 
-def _limits(c: Constraints, base, draws, seed, uncertainty, draws_of, error, q, weights):
-    """The thresholds as numbers, the baseline's where asked (its tuning draws)."""
+def _limits(run: _Run) -> tuple[dict, tuple | None]:
+    """The thresholds as numbers, the baseline's where asked, and then the baseline's
+    tuning draws and their cost's terms (else None)."""
+    c = run.constraints
     wanted = {"max_peak_torque": c.max_peak_torque, "max_chattering": c.max_chattering}
     baseline = None
     if "baseline" in wanted.values():
-        ev = draws_of(base, draws, seed, uncertainty)
+        ev = run.evaluate(run.base, run.draws, run.seed)
         if ev.failed:
             raise ParameterError(f"a 'baseline' threshold needs the baseline's draws, and "
                                  f"{ev.failed} of them failed ({ev.causes[0]})")
-        baseline = (ev, robust_cost(ev, error, q, weights))
+        baseline = (ev, run.cost(ev))
     terms = baseline[1] if baseline else {}
     limits = {"max_peak_torque": terms.get("max_peak_torque") if wanted["max_peak_torque"]
               == "baseline" else wanted["max_peak_torque"],
@@ -425,8 +510,10 @@ def _limits(c: Constraints, base, draws, seed, uncertainty, draws_of, error, q, 
               == "baseline" else wanted["max_chattering"]}
     return limits, baseline
 
-def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncertainty, draws_of,
-               error, q, weights, objectives, limits, worker):
+
+def _objective(run: _Run, limits: dict, worker: str):
+    """The study's objective: a trial's gains checked, drawn and scored (``worker`` runs
+    it, ``limits`` the thresholds as numbers)."""
     optuna = load_optuna()
 
     def objective(trial):
@@ -442,19 +529,10 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
         trial.set_user_attr("worker", worker)  # first: a killed trial's worker is known
         _fault_point("tune:trial")  # the tests' kill and interrupt, with a trial under way
         params = {b.name: trial.suggest_float(b.name, b.low, b.high, log=True)
-                  for b in space.bounds}
+                  for b in run.space.bounds}
         figures: dict = {}
         try:
-            spec, _ = pre_check(spec_of, base, space, params, constraints, analysable,
-                                figures)
-            ev = draws_of(spec, draws, seed, uncertainty)
-            terms = robust_cost(ev, error, q, weights)
-            figures.update(terms)
-            for col in MOTOR_COLUMNS:  # the largest over the draws
-                if col in ev.table:
-                    figures[col] = ev.max(col)
-            post_check(ev, terms, spec, limits, constraints.motor,
-                       constraints.motor_saturation)
+            terms = _trial_terms(run, params, limits, figures)
         except Rejected as r:
             _record_figures(trial, figures, t0, r.name, r.reason)
             raise optuna.TrialPruned(f"{r.name}: {r.reason}") from None
@@ -463,11 +541,27 @@ def _objective(spec_of, base, space, constraints, analysable, draws, seed, uncer
                             " ".join(f"{type(exc).__name__}: {exc}".split()))
             raise
         _record_figures(trial, figures, t0)
-        if len(objectives) == 1:
+        if not run.multi:
             return terms["cost"]
-        return [terms[o] for o in objectives]
+        return [terms[o] for o in run.objectives]
 
     return objective
+
+
+def _trial_terms(run: _Run, params: dict, limits: dict, figures: dict) -> dict:
+    """The cost's terms of the gains ``params`` (into ``figures`` with the motor's and the
+    analysis'); :class:`Rejected` by the first constraint they violate."""
+    c = run.constraints
+    spec, _ = pre_check(run.spec_of, run.base, run.space, params, c, run.refusal is None,
+                        figures)
+    ev = run.evaluate(spec, run.draws, run.seed)
+    terms = run.cost(ev)
+    figures.update(terms)
+    for col in MOTOR_COLUMNS:  # the largest over the draws
+        if col in ev.table:
+            figures[col] = ev.max(col)
+    post_check(ev, terms, spec, limits, c.motor, c.motor_saturation)
+    return terms
 
 
 def _record_figures(trial, figures: dict, t0: float, name: str | None = None,
@@ -524,53 +618,38 @@ def _optimize(study, objective, target: int, progress, multi: bool) -> None:
     finally:
         bar.close()
 
-def _result(study, base, space, spec_of, objectives, error, q, weights, draws, seed,
-            noise_seed, holdout_seed, holdout_draws, uncertainty, draws_of, constraints,
-            refusal, record, url, name, kind, target, baseline_eval, command,
-            start, chosen=None) -> TuneResult:
+def _result(study, run: _Run, record: dict, baseline_eval, chosen) -> TuneResult:
     """The record of the study: its trials' rows, the summary, the best gains judged on
     the tuning and the held-out draws."""
-    rows = trial_rows(study, space.names, objectives)
-    best, pareto = best_and_front(study, objectives, space.names, chosen)
-    summary = summary_of(rows, record=record, name=name, url=url, objectives=objectives,
-                         kind=kind, seed=seed, target=target, constraints=constraints,
-                         refusal=refusal, base=base, space=space, chosen=chosen)
+    rows = trial_rows(study, run.space.names, run.objectives)
+    best, pareto = best_and_front(study, run.objectives, run.space.names, chosen)
+    summary = summary_of(rows, record=record, name=run.name, url=run.url,
+                         objectives=run.objectives, kind=run.sampler, seed=run.seed,
+                         target=run.trials, constraints=run.constraints,
+                         refusal=run.refusal, base=run.base, space=run.space, chosen=chosen)
     best_gains = None
     if best is not None:
-        ctrl, est = space.gains(best.params)
+        ctrl, est = run.space.gains(best.params)
         summary["best"] = {"trial": best.number, "params": dict(best.params),
                            "values": list(map(float, best.values)), "gains": ctrl,
                            "estimator_gains": est}
-        summary["evaluation"] = _validation(base, spec_of, ctrl, est, error, q, weights, draws,
-                                            seed, noise_seed, holdout_seed, holdout_draws,
-                                            uncertainty, draws_of, baseline_eval)
-        best_gains = best_gains_of(best, ctrl, est, base, objectives, name, url, command)
-    summary["timing"] = timing_of(rows, start)
+        summary["evaluation"] = _validation(run, ctrl, est, baseline_eval)
+        best_gains = best_gains_of(best, ctrl, est, run.base, run.objectives, run.name,
+                                   run.url, run.command)
+    summary["timing"] = timing_of(rows, run.start)
     summary["versions"] = versions_of()
     return TuneResult(study, summary, best_gains, rows, pareto)
 
 
-def _recheck(study, space, spec_of, objectives, k, n, seed, noise_seed, uncertainty, draws_of,
-             error, q, weights, limits, constraints) -> dict | None:
-    """The best of the ``k`` trials of least cost, by their cost on ``n`` fresh draws."""
-    if len(objectives) > 1 or k < 1:
+def _recheck(study, run: _Run, limits: dict) -> dict | None:
+    """The best of the ``run.recheck`` trials of least cost, by their cost on
+    ``run.recheck_draws`` fresh draws (None with several objectives or no recheck)."""
+    if run.multi or run.recheck < 1:
         return None
+    seed, n, noise_seed = run.recheck_seed, run.recheck_draws, run.noise_seed + 2
     complete = sorted((t for t in study.get_trials(deepcopy=False)
                        if t.state.name == "COMPLETE"), key=lambda t: (t.value, t.number))
-    rows = []
-    for t in complete[:k]:
-        ctrl, est = space.gains(t.params)
-        spec = spec_of(ctrl, est, noise_seed)
-        ev = draws_of(spec, n, seed, uncertainty)
-        terms = robust_cost(ev, error, q, weights)
-        row = {"trial": t.number, "cost": float(t.value), "recheck_cost": terms["cost"],
-               "rejected_by": None}
-        try:
-            post_check(ev, terms, spec, limits, constraints.motor,
-                       constraints.motor_saturation)
-        except Rejected as r:
-            row.update(rejected_by=r.name, reason=r.reason)
-        rows.append(row)
+    rows = [_recheck_row(run, t, noise_seed, limits) for t in complete[:run.recheck]]
     ok = [r for r in rows if r["rejected_by"] is None and math.isfinite(r["recheck_cost"])]
     winner = min(ok, key=lambda r: (r["recheck_cost"], r["trial"])) if ok else None
     return {"seed": seed, "draws": n, "noise_seed": noise_seed, "candidates": rows,
@@ -579,24 +658,43 @@ def _recheck(study, space, spec_of, objectives, k, n, seed, noise_seed, uncertai
             "no candidate met the constraints on the recheck draws: the trial of least cost "
             "is kept"}
 
-def _validation(base, spec_of, ctrl, est, error, q, weights, draws, seed, noise_seed,
-                holdout_seed, holdout_draws, uncertainty, draws_of, baseline_eval) -> dict:
-    """The best and the baseline gains on the tuning draws and on held-out draws."""
+
+def _recheck_row(run: _Run, t, noise_seed: int, limits: dict) -> dict:
+    """The trial ``t``'s cost, and on the recheck draws (noise ``noise_seed``)."""
+    ctrl, est = run.space.gains(t.params)
+    spec = run.spec_of(ctrl, est, noise_seed)
+    ev = run.evaluate(spec, run.recheck_draws, run.recheck_seed)
+    terms = run.cost(ev)
+    row = {"trial": t.number, "cost": float(t.value), "recheck_cost": terms["cost"],
+           "rejected_by": None}
+    try:
+        post_check(ev, terms, spec, limits, run.constraints.motor,
+                   run.constraints.motor_saturation)
+    except Rejected as r:
+        row.update(rejected_by=r.name, reason=r.reason)
+    return row
+
+
+def _validation(run: _Run, ctrl: dict, est, baseline_eval) -> dict:
+    """The best (``ctrl``, ``est``) and the baseline gains on the tuning draws and on
+    held-out draws (``baseline_eval``: the baseline's tuning draws and terms, if known)."""
     out = {}
-    for where, s, n, noise in (("tuning", seed, draws, noise_seed),
-                               ("held_out", holdout_seed, holdout_draws, noise_seed + 1)):
+    for where, s, n, noise in (("tuning", run.seed, run.draws, run.noise_seed),
+                               ("held_out", run.holdout_seed, run.holdout_draws,
+                                run.noise_seed + 1)):
         sec = {"seed": s, "draws": n, "noise_seed": noise}
-        for who, spec in (("best", spec_of(ctrl, est, noise)),
-                          ("baseline", base if noise == noise_seed else
-                           base.replace(seed=noise))):
+        for who, spec in (("best", run.spec_of(ctrl, est, noise)),
+                          ("baseline", run.base if noise == run.noise_seed else
+                           run.base.replace(seed=noise))):
             if where == "tuning" and who == "baseline" and baseline_eval is not None:
                 ev, terms = baseline_eval
             else:
-                ev = draws_of(spec, n, s, uncertainty)
-                terms = robust_cost(ev, error, q, weights)
-            sec[who] = _terms_record(ev, terms, error)
+                ev = run.evaluate(spec, n, s)
+                terms = run.cost(ev)
+            sec[who] = _terms_record(ev, terms, run.error)
         out[where] = sec
     return out
+
 
 def _terms_record(ev: Evaluation, terms: dict, error: str) -> dict:
     return {"error_metric": error, **{k: terms[k] for k in terms},
