@@ -97,7 +97,8 @@ class _Run:
     percentile: float
     weights: dict
     objectives: list
-    # the tuning's draws, and the held-out and recheck draws (seeds other than seed)
+    # the tuning's draws, and the held-out and recheck draws (seeds other than seed;
+    # noise seeds: the properties)
     draws: int
     seed: int
     noise_seed: int
@@ -124,6 +125,16 @@ class _Run:
     def multi(self) -> bool:
         """Several objectives (NSGA-II, a Pareto front)."""
         return len(self.objectives) > 1
+
+    @property
+    def holdout_noise_seed(self) -> int:
+        """The noise seed of the held-out draws."""
+        return self.noise_seed + 1
+
+    @property
+    def recheck_noise_seed(self) -> int:
+        """The noise seed of the recheck draws."""
+        return self.noise_seed + 2
 
     def evaluate(self, spec, n: int, seed: int) -> Evaluation:
         """``n`` draws of the loop ``spec`` from ``seed``, on the run's executor."""
@@ -646,23 +657,23 @@ def _recheck(study, run: _Run, limits: dict) -> dict | None:
     ``run.recheck_draws`` fresh draws (None with several objectives or no recheck)."""
     if run.multi or run.recheck < 1:
         return None
-    seed, n, noise_seed = run.recheck_seed, run.recheck_draws, run.noise_seed + 2
     complete = sorted((t for t in study.get_trials(deepcopy=False)
                        if t.state.name == "COMPLETE"), key=lambda t: (t.value, t.number))
-    rows = [_recheck_row(run, t, noise_seed, limits) for t in complete[:run.recheck]]
+    rows = [_recheck_row(run, t, limits) for t in complete[:run.recheck]]
     ok = [r for r in rows if r["rejected_by"] is None and math.isfinite(r["recheck_cost"])]
     winner = min(ok, key=lambda r: (r["recheck_cost"], r["trial"])) if ok else None
-    return {"seed": seed, "draws": n, "noise_seed": noise_seed, "candidates": rows,
+    return {"seed": run.recheck_seed, "draws": run.recheck_draws,
+            "noise_seed": run.recheck_noise_seed, "candidates": rows,
             "trial": None if winner is None else winner["trial"],
             "note": None if winner is not None or not rows else
             "no candidate met the constraints on the recheck draws: the trial of least cost "
             "is kept"}
 
 
-def _recheck_row(run: _Run, t, noise_seed: int, limits: dict) -> dict:
-    """The trial ``t``'s cost, and on the recheck draws (noise ``noise_seed``)."""
+def _recheck_row(run: _Run, t, limits: dict) -> dict:
+    """The trial ``t``'s cost, its cost on the recheck draws and what rejects it there."""
     ctrl, est = run.space.gains(t.params)
-    spec = run.spec_of(ctrl, est, noise_seed)
+    spec = run.spec_of(ctrl, est, run.recheck_noise_seed)
     ev = run.evaluate(spec, run.recheck_draws, run.recheck_seed)
     terms = run.cost(ev)
     row = {"trial": t.number, "cost": float(t.value), "recheck_cost": terms["cost"],
@@ -681,7 +692,7 @@ def _validation(run: _Run, ctrl: dict, est, baseline_eval) -> dict:
     out = {}
     for where, s, n, noise in (("tuning", run.seed, run.draws, run.noise_seed),
                                ("held_out", run.holdout_seed, run.holdout_draws,
-                                run.noise_seed + 1)):
+                                run.holdout_noise_seed)):
         sec = {"seed": s, "draws": n, "noise_seed": noise}
         for who, spec in (("best", run.spec_of(ctrl, est, noise)),
                           ("baseline", run.base if noise == run.noise_seed else
