@@ -52,6 +52,7 @@ simulations.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, fields
 
 import control as ct
@@ -78,7 +79,7 @@ from .compiled import BlockKernels, compiled_block
 
 __all__ = ["BacksteppingGains", "backstepping_controller", "backstepping_law",
            "backstepping_terms", "backstepping_rhs", "backstepping_output", "BS_TERM_NAMES",
-           "BS_STATES", "BS_PREFIX"]
+           "BS_STATES", "BS_PREFIX", "heading_rate_sign_change", "check_backstepping_posture"]
 
 #: Intermediate quantities returned by :func:`backstepping_terms`, in order.
 BS_TERM_NAMES = ("s1", "z", "s2", "D", "phi1", "dphi1", "phi2", "dphi2", "phi3", "dphi3",
@@ -360,10 +361,94 @@ def _backstepping_gains(gains) -> BacksteppingGains:
     return gains
 
 
+def heading_rate_sign_change(gains: BacksteppingGains, e11_0: float, e12_0: float = 0.0,
+                             horizon: float = 10.0) -> float | None:
+    """First time D = φ1 changes sign along the nominal heading loop of a posture run.
+
+    On a posture (ωr = 0) and the nominal model, Σ1 is linear in
+    x = (χ1, e1,1, s1): ẋ = A x with A = [[0, 1, 0], [−λ1, −k1, 1], [0, −1, −c1]],
+    x(0) = (0, e1,1(0), e1,2(0) + k1 e1,1(0)), and D = −k1 e1,1 − λ1 χ1. The
+    position loop divides by D (φ2 = −(k3ηe + λ2χ2) G, G = D/(D² + δ²)),
+    so where D crosses zero G peaks at 1/(2δ). With λ1 > 0 and χ1(0) = 0,
+    ∫e1,1 dt must return to 0, the heading overshoots and D ≈ θ̇ crosses
+    zero (near 4/k1 when c1 ≫ k1: the double pole at −k1/2).
+
+    Parameters
+    ----------
+    gains : BacksteppingGains
+    e11_0, e12_0 : float
+        Initial heading error wrap(θ − θr) [rad] and rate error ω − ωr [rad/s].
+    horizon : float
+        How far to look [s].
+
+    Returns
+    -------
+    float or None
+        The first sign change of D in (0, horizon] [s], None if D keeps its sign.
+
+    Examples
+    --------
+    >>> import math
+    >>> from nhcontrol.blocks.backstepping import BacksteppingGains, heading_rate_sign_change
+    >>> round(heading_rate_sign_change(BacksteppingGains.posture(), math.pi / 2), 3)
+    1.604
+    >>> print(heading_rate_sign_change(BacksteppingGains.posture(lam1=0.0), math.pi / 2))
+    None
+    """
+    from scipy.linalg import expm
+    from scipy.optimize import brentq
+
+    k1, c1, lam1 = gains.k1, gains.c1, gains.lam1
+    a = np.array([[0.0, 1.0, 0.0], [-lam1, -k1, 1.0], [0.0, -1.0, -c1]])
+    x0 = np.array([0.0, e11_0, e12_0 + k1 * e11_0])
+    c = np.array([-lam1, -k1, 0.0])
+    dt = min(1e-3, 0.05 / (k1 + c1))
+    n = max(1, int(math.ceil(horizon / dt)))
+    step = expm(a * (horizon / n))
+    xs = np.empty((n + 1, 3))
+    xs[0] = x0
+    for i in range(n):
+        xs[i + 1] = step @ xs[i]
+    d = xs @ c
+    tiny = 1e-12 * max(abs(d[0]), np.abs(x0).max())  # below: rounding, not a sign
+    idx = np.nonzero(np.abs(d) > tiny)[0]
+    flips = np.nonzero(d[idx[:-1]] * d[idx[1:]] < 0)[0]
+    if flips.size:
+        h = horizon / n
+        lo, hi = idx[flips[0]] * h, idx[flips[0] + 1] * h
+        return float(brentq(lambda t: c @ expm(a * t) @ x0, lo, hi, xtol=1e-12))
+    return None
+
+
+def check_backstepping_posture(spec) -> None:
+    """Warn when a posture run's D = ωr + φ1 will cross zero (:func:`heading_rate_sign_change`).
+
+    The BSMC's condition C2 keeps its heading from crossing zero, so its D =
+    −k1θ keeps its sign; the backstepping's heading integrator makes D change
+    sign, where its position loop's G = D/(D² + δ²) peaks at 1/(2δ). Not an
+    error and not a :class:`~nhcontrol.exceptions.ConditionWarning` (the
+    tuner rejects those): other gains survive the crossing. Measured
+    figures: ``docs/backstepping.md``.
+    """
+    if not spec.posture:
+        return
+    gains, pose0, ref0 = spec.gains, spec.x0, spec.path(0.0)
+    t = heading_rate_sign_change(gains, wrap_angle(pose0[2] - ref0[2]), -ref0[4], spec.t_final)
+    if t is None:
+        return
+    peak = "1/D is singular" if gains.delta == 0 else f"G peaks at 1/(2 delta) = " \
+        f"{0.5 / gains.delta:.3g}"
+    warnings.warn(
+        f"backstepping on a posture: D = omega_r + phi1, the heading rate the position loop "
+        f"divides by, changes sign at t = {t:.3g} s (the heading integrator lam1 = "
+        f"{gains.lam1:.3g} makes theta overshoot); there {peak} and the robot may be thrown "
+        f"far or diverge (docs/backstepping.md)", UserWarning, stacklevel=4)
+
+
 CONTROLLERS.register(ControllerEntry(
     "backstepping", build=lambda spec: backstepping_controller(spec.gains, spec.nominal,
                                                                model=spec.model),
     gains=lambda kind: BacksteppingGains.from_bsmc(
         POSTURE_GAINS if kind == "posture" else TRACKING_GAINS),
-    coerce=_backstepping_gains,
+    coerce=_backstepping_gains, check=check_backstepping_posture,
     help="integral backstepping of the paper's ref. [1] (reconstruction)"))
