@@ -402,20 +402,24 @@ def heading_rate_sign_change(gains: BacksteppingGains, e11_0: float, e12_0: floa
     a = np.array([[0.0, 1.0, 0.0], [-lam1, -k1, 1.0], [0.0, -1.0, -c1]])
     x0 = np.array([0.0, e11_0, e12_0 + k1 * e11_0])
     c = np.array([-lam1, -k1, 0.0])
-    dt = min(1e-3, 0.05 / (k1 + c1))
-    n = max(1, int(math.ceil(horizon / dt)))
-    step = expm(a * (horizon / n))
-    xs = np.empty((n + 1, 3))
+    # exact samples: a geometric grid over the fast transient (~1/c1), then a uniform one
+    n = 20000
+    h = horizon / n
+    early = np.geomspace(min(h, 1e-3 / (k1 + c1)), h, 60)[:-1]
+    step = expm(a * h)
+    xs = np.empty((n + early.size + 1, 3))
     xs[0] = x0
-    for i in range(n):
+    xs[1:early.size + 1] = [expm(a * t) @ x0 for t in early]
+    xs[early.size + 1] = step @ x0
+    for i in range(early.size + 1, n + early.size):
         xs[i + 1] = step @ xs[i]
+    ts = np.concatenate([[0.0], early, h * np.arange(1, n + 1)])
     d = xs @ c
     tiny = 1e-12 * max(abs(d[0]), np.abs(x0).max())  # below: rounding, not a sign
     idx = np.nonzero(np.abs(d) > tiny)[0]
     flips = np.nonzero(d[idx[:-1]] * d[idx[1:]] < 0)[0]
     if flips.size:
-        h = horizon / n
-        lo, hi = idx[flips[0]] * h, idx[flips[0] + 1] * h
+        lo, hi = ts[idx[flips[0]]], ts[idx[flips[0] + 1]]
         return float(brentq(lambda t: c @ expm(a * t) @ x0, lo, hi, xtol=1e-12))
     return None
 
