@@ -80,6 +80,18 @@ def test_warning_names_the_crossing():
         check_backstepping_posture(nhcontrol.resolve("circle", controller="backstepping"))
 
 
+def test_simulate_warns_once_per_process(monkeypatch):
+    from nhcontrol.blocks import backstepping
+
+    monkeypatch.setitem(backstepping._WARNED, "posture", False)
+    spec = nhcontrol.resolve("posture", controller="backstepping", t_final=2.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(3):  # the tuner builds a loop per trial
+            nhcontrol.build(spec)
+    assert [str(w.message)[:26] for w in caught] == ["backstepping on a posture:"]
+
+
 def test_the_integrator_is_the_cause_and_the_bound_does_not_cure_it():
     # the measured figures of docs/backstepping.md: at +20 % with tau_d the fixed rule
     # leaves the 1000 m box at 1.61 s, the crossing; with lam1 = 0, all else equal, the

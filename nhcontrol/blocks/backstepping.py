@@ -47,6 +47,11 @@ gains λ1 = k1²/4, λ2 = k3²/4 make each first step s² + k s + λ critically
 damped (real poles, the spirit of the paper's C2), the fastest integral
 action that adds no oscillation to the BSMC's pole at −k. Not tuned on
 simulations.
+
+On a posture the heading integrator makes D cross zero (near 4/k1 = 1.6 s
+from the scenario's start), where G peaks at 1/(2δ): the run warns
+(:func:`check_backstepping_posture`); measured consequences in
+``docs/backstepping.md``.
 """
 
 from __future__ import annotations
@@ -424,7 +429,7 @@ def heading_rate_sign_change(gains: BacksteppingGains, e11_0: float, e12_0: floa
     return None
 
 
-def check_backstepping_posture(spec) -> None:
+def check_backstepping_posture(spec, stacklevel: int = 4) -> None:
     """Warn when a posture run's D = ωr + φ1 will cross zero (:func:`heading_rate_sign_change`).
 
     The BSMC's condition C2 keeps its heading from crossing zero, so its D =
@@ -432,7 +437,30 @@ def check_backstepping_posture(spec) -> None:
     sign, where its position loop's G = D/(D² + δ²) peaks at 1/(2δ). Not an
     error and not a :class:`~nhcontrol.exceptions.ConditionWarning` (the
     tuner rejects those): other gains survive the crossing. Measured
-    figures: ``docs/backstepping.md``.
+    figures: ``docs/backstepping.md``. The registered check
+    (``simulate``, ``build``) warns once per process.
+
+    Parameters
+    ----------
+    spec : LoopSpec
+        A resolved run (:func:`nhcontrol.resolve`); tracking runs pass.
+    stacklevel : int
+        Of the warning.
+
+    Warns
+    -----
+    UserWarning
+        One line: when D changes sign, the value G peaks at there.
+
+    Examples
+    --------
+    >>> import warnings, nhcontrol
+    >>> from nhcontrol.blocks.backstepping import check_backstepping_posture
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     check_backstepping_posture(nhcontrol.resolve("posture", controller="backstepping"))
+    >>> print(str(caught[0].message)[:72])
+    backstepping on a posture: D = omega_r + phi1, the heading rate the posi
     """
     if not spec.posture:
         return
@@ -446,7 +474,24 @@ def check_backstepping_posture(spec) -> None:
         f"backstepping on a posture: D = omega_r + phi1, the heading rate the position loop "
         f"divides by, changes sign at t = {t:.3g} s (the heading integrator lam1 = "
         f"{gains.lam1:.3g} makes theta overshoot); there {peak} and the robot may be thrown "
-        f"far or diverge (docs/backstepping.md)", UserWarning, stacklevel=4)
+        f"far or diverge (docs/backstepping.md)", UserWarning, stacklevel=stacklevel)
+
+
+#: Whether this process has warned (:func:`_check_once`).
+_WARNED = {"posture": False}
+
+
+def _check_once(spec) -> None:
+    """The registered check: :func:`check_backstepping_posture` once per process, so
+    the tuner's and the Monte Carlo's many builds do not repeat the line."""
+    if _WARNED["posture"]:
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_backstepping_posture(spec, stacklevel=5)
+    for w in caught:
+        _WARNED["posture"] = True
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 CONTROLLERS.register(ControllerEntry(
@@ -454,5 +499,5 @@ CONTROLLERS.register(ControllerEntry(
                                                                model=spec.model),
     gains=lambda kind: BacksteppingGains.from_bsmc(
         POSTURE_GAINS if kind == "posture" else TRACKING_GAINS),
-    coerce=_backstepping_gains, check=check_backstepping_posture,
+    coerce=_backstepping_gains, check=_check_once,
     help="integral backstepping of the paper's ref. [1] (reconstruction)"))
