@@ -4,7 +4,8 @@ Errors a user can cause (bad values, violated conditions, a diverging run)
 print one line to stderr and exit with status 2, never a traceback. Ctrl-C
 prints one line and exits with status 130; a failing disk one line and 1.
 Each writing command writes one result set (:func:`nhcontrol.io.result_set`).
-A plugin that cannot be registered is one warning line, and the command runs.
+A plugin that cannot be registered is one warning line, and the command runs; every
+warning a command raises is one line.
 
 Only the command being run is imported and given its full parser, so
 ``nhcontrol --version`` and ``nhcontrol --help`` import no block (nothing
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command(argv)
     shown = warnings.showwarning
-    warnings.showwarning = _one_line_plugin_warning(shown)
+    warnings.showwarning = _one_line_warning
     try:
         parser = build_parser(() if command is None else (command,))
         try:
@@ -112,14 +113,14 @@ def _run(args) -> int:
         return 1
 
 
-def _one_line_plugin_warning(shown):
-    """``warnings.showwarning`` that prints a skipped plugin as one line, others as ``shown``."""
-    def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, PluginWarning):
-            print(f"nhcontrol: warning: {message}", file=sys.stderr if file is None else file)
-        else:
-            shown(message, category, filename, lineno, file, line)
-    return show
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """``warnings.showwarning`` while a command runs: each warning one line, ``nhcontrol:
+    warning: MESSAGE`` (other libraries' categories named: ``RuntimeWarning: ...``), not
+    python's file, line and source line."""
+    text = " ".join(str(message).split())
+    if not issubclass(category, (UserWarning, PluginWarning)):
+        text = f"{category.__name__}: {text}"
+    print(f"nhcontrol: warning: {text}", file=sys.stderr if file is None else file)
 
 
 def _one_line(exc: BaseException) -> str:

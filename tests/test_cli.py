@@ -225,3 +225,26 @@ def test_simulate_actuator_and_robot_flags(tmp_path):
     settings = json.loads((robot / "summary.json").read_text())["settings"]
     assert settings["robot"] == "turtlebot3_burger" and settings["actuator"] == "dc_motor"
 
+
+
+def test_a_warning_of_a_command_is_one_line(tmp_path, capsys, monkeypatch):
+    """A command's warnings (here the backstepping's posture warning) print as one line
+    each, not python's file, line and source line; another library's name its category."""
+    import warnings
+
+    from nhcontrol.blocks import backstepping
+    from nhcontrol.cli import _one_line_warning
+
+    monkeypatch.setitem(backstepping._WARNED, "posture", False)
+    argv = ["simulate", "--reference", "posture", "--controller", "backstepping",
+            "--estimator", "state", "--uncertainty", "-0.2", "--t-final", "2",
+            "--out", str(tmp_path / "run")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(argv) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line[:40] for line in err if "warning" in line.lower()] == [
+        "nhcontrol: warning: backstepping on a po"]
+    assert not any(".py:" in line for line in err)
+    _one_line_warning("overflow in\n  exp", RuntimeWarning, "x.py", 1)
+    assert capsys.readouterr().err == "nhcontrol: warning: RuntimeWarning: overflow in exp\n"
