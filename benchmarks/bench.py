@@ -198,7 +198,9 @@ def part_cold() -> dict:
     """The first compiled run in a fresh process with an empty cache, then a warm one."""
     import tempfile
 
-    code = ("import time; s = time.perf_counter(); import nhcontrol as n; i = time.perf_counter(); "
+    # nhcontrol's face is lazy: the import is the modules a simulation loads
+    code = ("import time; s = time.perf_counter(); import nhcontrol as n; "
+            "import nhcontrol.simulate; i = time.perf_counter(); "
             "n.simulate('circle', estimator='hgo', method='fast'); "
             "print(i - s, time.perf_counter() - i)")
     out = {}
