@@ -462,19 +462,25 @@ def check_backstepping_posture(spec, stacklevel: int = 4) -> None:
     >>> print(str(caught[0].message)[:72])
     backstepping on a posture: D = omega_r + phi1, the heading rate the posi
     """
+    message = _posture_crossing(spec)
+    if message is not None:
+        warnings.warn(message, UserWarning, stacklevel=stacklevel)
+
+
+def _posture_crossing(spec) -> str | None:
+    """The warning of :func:`check_backstepping_posture`, None where it has none."""
     if not spec.posture:
-        return
+        return None
     gains, pose0, ref0 = spec.gains, spec.x0, spec.path(0.0)
     t = heading_rate_sign_change(gains, wrap_angle(pose0[2] - ref0[2]), -ref0[4], spec.t_final)
     if t is None:
-        return
+        return None
     peak = "1/D is singular" if gains.delta == 0 else f"G peaks at 1/(2 delta) = " \
         f"{0.5 / gains.delta:.3g}"
-    warnings.warn(
-        f"backstepping on a posture: D = omega_r + phi1, the heading rate the position loop "
-        f"divides by, changes sign at t = {t:.3g} s (the heading integrator lam1 = "
-        f"{gains.lam1:.3g} makes theta overshoot); there {peak} and the robot may be thrown "
-        f"far or diverge (docs/backstepping.md)", UserWarning, stacklevel=stacklevel)
+    return (f"backstepping on a posture: D = omega_r + phi1, the heading rate the position "
+            f"loop divides by, changes sign at t = {t:.3g} s (the heading integrator lam1 = "
+            f"{gains.lam1:.3g} makes theta overshoot); there {peak} and the robot may be "
+            f"thrown far or diverge (docs/backstepping.md)")
 
 
 #: Whether this process has warned (:func:`_check_once`).
@@ -486,12 +492,10 @@ def _check_once(spec) -> None:
     the tuner's and the Monte Carlo's many builds do not repeat the line."""
     if _WARNED["posture"]:
         return
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_backstepping_posture(spec, stacklevel=5)
-    for w in caught:
+    message = _posture_crossing(spec)
+    if message is not None:
         _WARNED["posture"] = True
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        warnings.warn(message, UserWarning, stacklevel=4)
 
 
 CONTROLLERS.register(ControllerEntry(
