@@ -529,12 +529,7 @@ def _study(n, uncertainty, seed, executor, chunk_size, workers, progress, dt, tr
     if drawn:
         raise ParameterError(f"params {drawn} are set by each draw (the true plant and the "
                              f"disturbance phase); give the nominal parameters instead")
-    try:
-        base = fast_loop(setup, params)
-    except KernelError:  # a block without kernels: python-control, on threads
-        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
-            raise
-        base = setup
+    base = compiled_or_built(setup, executor, params)
     chunk_size = int(chunk_size or max(1, min(50, math.ceil(n / (4 * workers)))))
     tasks = draw_tasks(base, spec, range(n), seed, uncertainty, chunk_size, timepts,
                        tolerances, min(5.0, t_final / 2), trace_stride=stride,
@@ -777,6 +772,19 @@ def _retry(task: ChunkTask, executor):
         with ProcessPoolExecutor(max_workers=1) as fresh:
             return fresh.submit(run_chunk, task).result()
     return future.result()
+
+
+def compiled_or_built(setup, executor=None, params: dict | None = None):
+    """The draws' loop: ``setup`` compiled (:func:`nhcontrol.fast.fast_loop`, with the
+    ``params`` overrides), or ``setup`` itself where a block has no kernels; that loop
+    runs on python-control, which does not pickle, so on threads only (``executor``
+    another kind: the :class:`~nhcontrol.exceptions.KernelError` is raised)."""
+    try:
+        return fast_loop(setup, params)
+    except KernelError:
+        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
+            raise
+        return setup
 
 
 def warm(task: ChunkTask) -> None:

@@ -38,18 +38,19 @@ from __future__ import annotations
 import functools
 import math
 import os
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..blocks.actuators import MOTOR_NAMES, inversion_demand
 from ..checks import output_times, solver_options
-from ..exceptions import KernelError, ParameterError
-from ..fast import FastLoop, fast_loop
+from ..exceptions import ParameterError
+from ..fast import FastLoop
 from ..kernel import kernel
 from ..montecarlo import (
     STATUS_COLUMNS,
+    compiled_or_built,
     draw_tasks,
     metric_names,
     noise_seed_of,
@@ -81,12 +82,7 @@ def _seeded(spec) -> bool:
 def _base(spec, executor):
     """The loop of ``spec`` compiled, or on python-control (threads only); and its setup."""
     setup = build(spec)
-    try:
-        return fast_loop(setup), setup
-    except KernelError:  # a block without kernels: python-control, on threads only
-        if executor is not None and not isinstance(executor, ThreadPoolExecutor):
-            raise
-        return setup, setup
+    return compiled_or_built(setup, executor), setup
 
 
 def default_error(spec) -> str:
